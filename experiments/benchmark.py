@@ -10,8 +10,9 @@ alone along the positions of a real trajectory.
     python experiments/benchmark.py            # all sizes (about 10 minutes on 2 cores)
     python experiments/benchmark.py --quick    # nx = 50, 100 only; sweeps of 1 and 4 members
 
-It also times `js.sweep` over B = 1, 4, 16, 64 members of Taylor–Green nx = 50 (member-
-particle-steps/s, compile time), reports XLA's temporary memory for the gradient of a
+It also times `js.sweep` over B = 1, 4, 16, 64 members of Taylor–Green nx = 50 against solo
+runs of the same members (member-particle-steps/s, compile time; and B = 16 vectorised as one
+vmapped loop), reports XLA's temporary memory for the gradient of a
 1,000-step rollout with and without per-block checkpointing, runs the 2D dam break at
 dx = a/50 to T = 3 (wall time, particle-steps/s, steps per simulated second) and times the 3D
 dam break at dx = a/45 (about 280,000 particles with the walls, cubic spline) in a fresh
@@ -96,18 +97,30 @@ def bench_tgv(nx, dtype, n_steps):
     )
 
 
-def bench_sweep(members, n_steps=100, nx=50):
-    """Member-particle-steps/s of `js.sweep` over ν for ``members`` members (warm), and its
-    compile time (first call)."""
+def bench_sweep(members, n_steps=400, nx=50, repeats=3, vectorize=None):
+    """`js.sweep` over ν for ``members`` members against solo `simulate` runs of the same
+    members: member-particle-steps/s of each (warm, median of ``repeats`` alternating runs,
+    so that both see the same machine load), the sweep's compile time and compilations."""
     scene = js.scenes.taylor_green(nx=nx, reynolds=100.0, model=SEED_MODEL, h_over_dx=2.0, dtype=np.float32)
     dt = float(scene.params.cfl) * float(scene.params.h) / (scene.meta["c0"] + scene.meta["u0"])
     scene = scene.replace(params=scene.params.replace(dt=dt))
     nus = np.geomspace(1e-3, 1e-2, members)
-    cold = js.sweep(scene, t_end=dt * n_steps, n_frames=2, nu=nus)
-    warm = js.sweep(scene, t_end=dt * n_steps, n_frames=2, nu=nus)
-    rate = float(np.sum(warm.steps)) * scene.state.n / warm.wall_time
-    return dict(scene="taylor_green_2d_sweep", nx=nx, members=members, particles=scene.state.n,
-                member_particle_steps_per_s=rate, compile_time_s=cold.compile_time,
+    t_end = dt * n_steps
+    cold = js.sweep(scene, t_end=t_end, n_frames=2, nu=nus, vectorize=vectorize)
+    js.simulate(scene, t_end=t_end, n_frames=2)
+    n = scene.state.n
+    sweep_rates, solo_rates = [], []
+    for _ in range(repeats):
+        warm = js.sweep(scene, t_end=t_end, n_frames=2, nu=nus, vectorize=vectorize)
+        sweep_rates.append(float(np.sum(warm.steps)) * n / warm.wall_time)
+        start, steps = time.perf_counter(), 0
+        for nu in nus:
+            steps += js.simulate(scene.replace(params=scene.params.replace(nu=float(nu))), t_end=t_end,
+                                 n_frames=2).steps
+        solo_rates.append(steps * n / (time.perf_counter() - start))
+    return dict(scene="taylor_green_2d_sweep", nx=nx, members=members, particles=n, steps=n_steps,
+                vectorize=vectorize or "default", member_particle_steps_per_s=float(np.median(sweep_rates)),
+                solo_particle_steps_per_s=float(np.median(solo_rates)), compile_time_s=cold.compile_time,
                 compilations_first_call=cold.compile_count)
 
 
@@ -209,10 +222,12 @@ def main(argv=None):
         store("taylor_green", rows)
     if "sweep" in parts:
         sweeps = []
-        for members in ((1, 4) if args.quick else (1, 4, 16, 64)):
-            row = bench_sweep(members)
+        cases = [(1, None), (4, None)] if args.quick else [(1, None), (4, None), (16, None), (64, None), (16, 16)]
+        for members, vectorize in cases:
+            row = bench_sweep(members, vectorize=vectorize)
             sweeps.append(row)
-            print(f"sweep B={members:3d}: {row['member_particle_steps_per_s'] / 1e6:6.2f} M member-particle-steps/s, "
+            print(f"sweep B={members:3d} vectorize={row['vectorize']}: {row['member_particle_steps_per_s'] / 1e6:6.2f} "
+                  f"M member-particle-steps/s (solo runs of the same members {row['solo_particle_steps_per_s'] / 1e6:.2f} M), "
                   f"compile {row['compile_time_s']:.1f} s ({row['compilations_first_call']} compilations)", flush=True)
         store("sweep", sweeps)
     if "memory" in parts:

@@ -30,7 +30,7 @@ from jaxsph.model import FLUID, PAD
 from jaxsph.neighbors import to_box
 from jaxsph.rhs import make_rhs
 from jaxsph.status import FAILURE_MASK, StatusFlag
-from jaxsph.timestep import DT_TOLERANCE, stable_dt
+from jaxsph.timestep import stable_dt
 
 __all__ = ["Carry", "initial_carry", "make_step", "update_neighbors"]
 
@@ -95,7 +95,7 @@ def _check(model, sp, state, der, nbrs, params, dt):
         outside = ((state.x < lower) | (state.x > upper)) & ~jnp.asarray(domain.periodic)[None, :]
         bad_escape = fluid & jnp.any(outside, axis=-1)
     limit = stable_dt(model, params, state.rho, state.v, der.acc, state.kind)
-    too_big = dt > DT_TOLERANCE * limit
+    too_big = dt > params.dt_tolerance * limit
 
     bits = (
         jnp.where(jnp.any(bad_finite), int(StatusFlag.NONFINITE), 0)
@@ -141,14 +141,17 @@ def make_step(model, sp, neighbor_update=None):
             x_new = sp.wrap(jnp.where(moving, s.x + dt * v_new, s.x))
         return s.replace(x=x_new, v=v_new, rho=rho_new), der, nbrs
 
-    def step(carry, params, dt):
+    def step(carry, params, dt, active=True):
+        """One step; with ``active`` False the carry is returned unchanged (batched loops run
+        every member for the longest member's step count and hold the finished ones)."""
         state, der, nbrs = advance(carry, params, dt)
         bits, particle = _check(model, sp, state, der, nbrs, params, dt)
+        bits = jnp.where(active, bits, 0)
         proposed = dataclasses.replace(
             carry, state=state, acc=der.acc, shift=der.shift, nbrs=nbrs,
             t=carry.t + dt, step=carry.step + 1,
         )
-        frozen = carry.status != 0
+        frozen = (carry.status != 0) | ~jnp.asarray(active)
         stop = frozen | (bits != 0)
         # The neighbour list is not frozen: it stays valid for whichever positions are kept
         # (the host never continues a failed run, and reruns an overflowed chunk from its start),

@@ -177,6 +177,9 @@ class Params:
       rho_min_ratio, rho_max_ratio: fluid density outside [ratio·rho0] flags DENSITY.
       delta: δ of the density diffusion (``Model.density_diffusion``; 0.1 is usual).
       sigma: surface-tension coefficient σ (N/m) of ``csf``, or κ of ``cohesion``.
+      dt_tolerance: a step whose dt exceeds dt_tolerance × the stability limit of the current
+        state stops the run with `StatusFlag.TIMESTEP` (see `jaxsph.timestep`); ``inf``
+        lets a run go on past the limit, to see where and how a method fails.
     """
 
     h: Any = 0.04
@@ -199,6 +202,7 @@ class Params:
     rho_max_ratio: Any = 10.0
     delta: Any = 0.1
     sigma: Any = 0.0
+    dt_tolerance: Any = 1.5
 
     def astype(self, dtype) -> Params:
         """All leaves as ``dtype`` arrays (the working dtype of the positions)."""

@@ -173,6 +173,9 @@ def validate(scene, t_end=None, n_frames=None, neighbors: NeighborConfig | None 
     for name in ("cfl", "cfl_viscous", "cfl_force", "rho0", "stiffness"):
         if _scalar(params, name) <= 0:
             raise ConfigError(f"Params.{name}: must be > 0, got {getattr(params, name)}")
+    tolerance = np.asarray(params.dt_tolerance)
+    if tolerance.shape != () or not tolerance > 0:
+        raise ConfigError(f"Params.dt_tolerance: must be a scalar > 0 (inf disables the check), got {params.dt_tolerance!r}")
     for name in ("nu", "alpha", "beta", "eps", "delta", "sigma"):
         if _scalar(params, name) < 0:
             raise ConfigError(f"Params.{name}: must be >= 0, got {getattr(params, name)}")
@@ -221,19 +224,32 @@ def validate(scene, t_end=None, n_frames=None, neighbors: NeighborConfig | None 
 # ----------------------------------------------------------------------------- compiled pieces
 
 
-def make_chunk(step):
+def make_chunk(step, axis_name=None):
     """``chunk(carry, params, dt, n_steps, t_frame)``: up to ``n_steps`` steps, stopping early
     on a failure, then the clock set to the frame time (un-jitted; `simulate` jits it and
-    `sweep` vmaps it)."""
+    `sweep` vmaps it).
+
+    With ``axis_name`` (the vmapped axis of a sweep) the loop's condition is taken across the
+    batch (``lax.psum``): the loop runs while any member still has steps to take and each
+    member's step is held once it is done. A condition that differed between members would
+    make `vmap` select the whole carry, neighbour list included, after every step.
+    """
 
     def chunk(carry: Carry, params, dt, n_steps, t_frame):
+        def running(i, cr):
+            return (i < n_steps) & (cr.status == 0)
+
         def cond(c):
             i, cr = c
-            return (i < n_steps) & (cr.status == 0)
+            if axis_name is None:
+                return running(i, cr)
+            return jax.lax.psum(running(i, cr).astype(jnp.int32), axis_name) > 0
 
         def body(c):
             i, cr = c
-            return i + 1, step(cr, params, dt)
+            if axis_name is None:
+                return i + 1, step(cr, params, dt)
+            return i + 1, step(cr, params, dt, active=i < n_steps)
 
         _, carry = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry))
         # Land exactly on the frame time (the clock accumulates dt in floating point).

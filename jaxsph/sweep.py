@@ -1,24 +1,29 @@
-"""Batched parameter sweeps: many members of one scene as one compiled, vmapped program.
+"""Batched parameter sweeps: many members of one scene through one compiled program.
 
 ``sweep(scene, t_end, n_frames=..., nu=[...], stiffness=[...])`` runs the grid (or, with
-``zip=True``, the paired values; or an explicit batched `Params`) as one jitted, vmapped loop:
+``zip=True``, the paired values; or an explicit batched `Params`) with one program, compiled
+once whatever the number of members:
 
+- the members form groups of ``devices × vectorize``; each group is one call of the compiled
+  chunk loop, sharded over the local devices (``jax.sharding.Mesh``, ``NamedSharding`` and
+  ``jax.shard_map``; under ``jax.distributed`` the same code spans hosts). On a device the
+  ``vectorize`` members of a group advance as one vmapped loop (the default on accelerators)
+  or, with ``vectorize=1`` (the default on CPU), as the solo program;
 - every member has its own stable time step (viscous and acoustic limits move with ν and the
   stiffness), lowered so that an integer number of its steps fills each frame interval, so
   frames land on the same times for all members;
-- a member that fails freezes with its own status while the others go on (under `vmap` a loop
-  runs until every member is done, and finished members keep their state);
+- a member that fails freezes with its own status while the others go on (a vmapped loop
+  runs while any member has steps left, ``lax.psum`` over the members, and holds the ones
+  that are done);
 - the neighbour lists share one capacity; when any member's list overflows, all lists are
-  reallocated with the largest capacity needed and the chunk is rerun from its start;
-- all lists are rebuilt together when any member's particles moved half the skin: the decision
-  is taken across the batch (``lax.psum`` over the vmapped axis), so the rebuild is a real
-  branch instead of being computed for every member at every step;
-- the batch axis is sharded over all local devices with a ``jax.sharding.Mesh`` and
-  ``NamedSharding``; under ``jax.distributed`` the same code spans hosts.
+  rebuilt with a larger capacity and the chunk is rerun from its start;
+- in a vmapped group all lists are rebuilt together when any member's particles moved half
+  the skin (decided by ``lax.psum``), so the rebuild stays a real branch.
 """
 
 from __future__ import annotations
 
+import builtins
 import dataclasses
 import functools
 import itertools
@@ -48,7 +53,9 @@ from jaxsph.status import FAILURE_MASK, Status, StatusFlag
 
 __all__ = ["SweepResult", "member_params", "sweep"]
 
-_AXIS = "batch"
+_zip = builtins.zip  # `sweep` takes a keyword argument named zip
+_AXIS = "batch"  # the mesh axis the members are split over
+_MEMBERS = "members"  # the vmapped axis inside a group of members
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,15 +149,22 @@ def _take(tree, index):
 
 
 @functools.lru_cache(maxsize=16)
-def _compiled_batch(model, sp, threshold_sq):
-    """Vmapped chunk loop, initial carry and dt rule for a batch of members; cached."""
+def _compiled_batch(model, sp, threshold_sq, width, mesh):
+    """Chunk loop of one group of members, initial carry and dt rule; cached.
+
+    A group is ``width`` members on each device of ``mesh`` (split by ``jax.shard_map``). On a
+    device, ``width`` > 1 members advance as one vmapped loop (the better choice on
+    accelerators, where one small scene leaves the device idle); width 1 runs the member's
+    own loop, the solo program (on CPU a 2,500-particle step already fills the cores, and
+    wider groups spill the caches: vmapped groups ran 0.75-0.9x the solo rate per member).
+    """
     box = jnp.asarray(sp.box, dtype=sp.dtype)
 
     def update(nbrs, x):
         xb = to_box(sp, x)
         d = jax.vmap(sp.displacement)(xb, nbrs.reference_position)
         moved = jnp.max(jnp.sum(d * d, axis=-1)) > threshold_sq
-        anyone = jax.lax.psum(moved.astype(jnp.int32), _AXIS) > 0
+        anyone = jax.lax.psum(moved.astype(jnp.int32), _MEMBERS) > 0
 
         def rebuild(nb):
             # Move the reference away by half a box so that jax-md's own check fires.
@@ -159,11 +173,25 @@ def _compiled_batch(model, sp, threshold_sq):
 
         return jax.lax.cond(anyone, rebuild, lambda nb: nb, nbrs)
 
-    chunk = make_chunk(make_step(model, sp, neighbor_update=update))
-    batched_chunk = jax.jit(jax.vmap(chunk, in_axes=(0, 0, 0, 0, None), axis_name=_AXIS))
+    if width == 1:
+        solo = make_chunk(make_step(model, sp))
+
+        def local(carry, params, dt, n_steps, t_frame):
+            squeeze = functools.partial(jax.tree_util.tree_map, lambda a: a[0])
+            out = solo(squeeze(carry), squeeze(params), dt[0], n_steps[0], t_frame)
+            return jax.tree_util.tree_map(lambda a: a[None], out)
+    else:
+        local = jax.vmap(make_chunk(make_step(model, sp, neighbor_update=update), axis_name=_MEMBERS),
+                         in_axes=(0, 0, 0, 0, None), axis_name=_MEMBERS)
+
+    if mesh is not None:
+        spec = PartitionSpec(_AXIS)
+        local = jax.shard_map(local, mesh=mesh, in_specs=(spec, spec, spec, spec, PartitionSpec()),
+                              out_specs=spec)
+    chunk = jax.jit(local)
     init = jax.jit(jax.vmap(lambda s, nb, p: initial_carry(model, sp, s, nb, p)))
     limit = jax.jit(jax.vmap(dt_limit(model)))
-    return batched_chunk, init, limit
+    return chunk, init, limit
 
 
 @functools.lru_cache(maxsize=8)
@@ -172,19 +200,35 @@ def _batched_pressure(model):
     return jax.jit(jax.vmap(lambda rho, p: eos_lib.pressure(model.eos, rho, p)))
 
 
-def _shared_lists(nfn, sp, positions, extra_capacity=0):
-    """Neighbour lists for each member's positions ``[b, n, d]`` with one shared capacity.
+@jax.jit
+def _rebuild_all(template, positions, half_box):
+    """``template`` rebuilt at each member's positions ``[b, n, d]`` (one compiled call).
 
-    Each member's list is allocated to find the capacity it needs; the largest one is then
-    rebuilt at every member's positions (its reference moved half a box away so that jax-md's
-    skin check fires), which gives lists with identical static fields, stacked on axis 0.
+    The template's reference positions are moved half a box away so that jax-md's skin check
+    fires and every list is built afresh from its member's positions.
     """
-    lists = [allocate(nfn, sp, positions[i], extra_capacity=extra_capacity) for i in range(positions.shape[0])]
-    template = max(lists, key=lambda nb: nb.idx.shape[1])
-    far = template.reference_position + 0.5 * jnp.asarray(sp.box, dtype=positions.dtype)[None, :]
-    template = dataclasses.replace(template, reference_position=far)
-    rebuilt = [template.update(to_box(sp, jnp.asarray(positions[i]))) for i in range(positions.shape[0])]
-    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *rebuilt)
+    far = dataclasses.replace(template, reference_position=template.reference_position + half_box[None, :])
+    return jax.vmap(lambda x: far.update(x))(positions)
+
+
+def _regrow(nfn, sp, starts, capacity, mesh):
+    """The groups' carries with neighbour lists rebuilt at one larger shared capacity.
+
+    One list with at least ``capacity`` slots is allocated on the host and rebuilt at every
+    member's positions in one compiled call per group; while any member's list overflows,
+    the capacity grows by half and the lists are built again.
+    """
+    x0 = starts[0].state.x[0]
+    half_box = 0.5 * jnp.asarray(sp.box, dtype=x0.dtype)
+    while True:
+        template = allocate(nfn, sp, x0)
+        extra = max(0, capacity - template.idx.shape[1])
+        if extra:
+            template = allocate(nfn, sp, x0, extra_capacity=extra)
+        lists = [_rebuild_all(template, to_box(sp, c.state.x), half_box) for c in starts]
+        if not any(bool(jnp.any(nb.did_buffer_overflow)) for nb in lists):
+            return [dataclasses.replace(c, nbrs=_shard(nb, mesh)) for c, nb in _zip(starts, lists)]
+        capacity = int(1.5 * template.idx.shape[1]) + 1
 
 
 def _mesh():
@@ -209,6 +253,7 @@ def sweep(
     batch_size: int | None = None,
     neighbors: NeighborConfig | None = None,
     progress: bool = False,
+    vectorize: int | None = None,
     **axes,
 ) -> SweepResult:
     """Run ``scene`` for every member of a parameter grid, as one vmapped compiled program.
@@ -223,6 +268,11 @@ def sweep(
         is padded to a multiple of the local device count.
       neighbors: `NeighborConfig`.
       progress: show a tqdm bar over batches and frames.
+      vectorize: members advanced together as one vmapped loop on each device. Default: 1 on
+        CPU (each member runs the solo program in turn, inside the one compiled sweep: a
+        2,500-particle step already fills the cores, and wider groups only spill the caches)
+        and all of a device's members on accelerators. Batches are padded to a multiple of
+        devices × vectorize.
       **axes: Params leaf name -> values, e.g. ``nu=np.geomspace(1e-4, 1e-2, 8)``.
 
     Returns:
@@ -240,6 +290,8 @@ def sweep(
         raise ConfigError("sweep: all members must share h (it sets the neighbour list)")
     if batch_size is not None and (int(batch_size) != batch_size or batch_size < 1):
         raise ConfigError(f"sweep: batch_size must be an integer >= 1, got {batch_size!r}")
+    if vectorize is not None and (isinstance(vectorize, bool) or int(vectorize) != vectorize or vectorize < 1):
+        raise ConfigError(f"sweep: vectorize must be an integer >= 1, got {vectorize!r}")
 
     start = time.perf_counter()
     dtype = np.asarray(scene.state.x).dtype
@@ -250,7 +302,11 @@ def sweep(
     mesh = _mesh()
     n_dev = 1 if mesh is None else mesh.devices.size
     size = count if batch_size is None else min(int(batch_size), count)
-    size = n_dev * math.ceil(size / n_dev)
+    if vectorize is None:
+        width = 1 if jax.default_backend() == "cpu" else math.ceil(size / n_dev)
+    else:
+        width = min(int(vectorize), math.ceil(size / n_dev))
+    size = n_dev * width * math.ceil(size / (n_dev * width))
     times = _frame_times(t_end, n_frames)
     interval = float(t_end) / max(int(n_frames) - 1, 1)
     state0 = jax.tree_util.tree_map(jnp.asarray, scene.state)
@@ -266,56 +322,70 @@ def sweep(
 
         bar = tqdm(total=n_batches * (len(times) - (1 if n_frames > 1 else 0)), desc="sweep", unit="frame")
     with _CompileTimer() as timer:
-        chunk, init, limit = _compiled_batch(scene.model, sp, threshold_sq)
+        chunk, init, limit = _compiled_batch(scene.model, sp, threshold_sq, width, mesh)
+        group = n_dev * width
+        nb0 = allocate(nfn, sp, state0.x)
         for b0 in range(0, count, size):
             members = list(range(b0, min(b0 + size, count)))
             padded = members + [members[-1]] * (size - len(members))
-            pb = jax.tree_util.tree_map(lambda a: jnp.asarray(a[np.asarray(padded)], dtype=dtype), batch)
-            states = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (size,) + a.shape), state0)
-            nb0 = allocate(nfn, sp, state0.x)
-            nbrs = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (size,) + a.shape), nb0)
-            carry = init(*_shard((states, nbrs, pb), mesh))
-            pb = _shard(pb, mesh)
-            dt_max = np.where(np.asarray(batch.dt)[padded] > 0, np.asarray(batch.dt)[padded],
-                              np.asarray(limit(carry, pb)))
+            rows = np.asarray(padded)
+            host_pb = jax.tree_util.tree_map(lambda a, rows=rows: np.asarray(a[rows], dtype=dtype), batch)
+            # The batch is kept as a list of groups, each sharded over the mesh.
+            pbs, carries = [], []
+            for g0 in range(0, size, group):
+                pg = _shard(jax.tree_util.tree_map(lambda a, g0=g0: jnp.asarray(a[g0:g0 + group]), host_pb), mesh)
+                states = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (group,) + a.shape), state0)
+                nbrs = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (group,) + a.shape), nb0)
+                carries.append(init(*_shard((states, nbrs), mesh), pg))
+                pbs.append(pg)
+            given = np.asarray(batch.dt)[padded]
+            limits = np.concatenate([np.asarray(limit(c, pg)) for c, pg in _zip(carries, pbs)])
+            dt_max = np.where(given > 0, given, limits)
             n_sub = np.maximum(1, np.ceil(interval / dt_max * (1 - 1e-12))).astype(np.int32)
             dt = interval / n_sub
-            dt_arr, n_arr = _shard((jnp.asarray(dt, dtype), jnp.asarray(n_sub)), mesh)
+            dt_arrs = [_shard((jnp.asarray(dt[g0:g0 + group], dtype), jnp.asarray(n_sub[g0:g0 + group])), mesh)
+                       for g0 in range(0, size, group)]
 
-            saved = [carry.state] if n_frames > 1 else []
+            saved = [[c.state for c in carries]] if n_frames > 1 else []
             ok_frames = [np.ones(size, bool)] if n_frames > 1 else []
             for t_frame in times[1:] if n_frames > 1 else times:
-                chunk_start = carry
+                starts = carries
+                t_arr = jnp.asarray(t_frame, dtype)
                 while True:
-                    carry = chunk(chunk_start, pb, dt_arr, n_arr, jnp.asarray(t_frame, dtype))
-                    codes = np.asarray(carry.status)
+                    # Dispatched one after another without waiting; the host syncs on the codes.
+                    carries = [chunk(c, pg, d, n, t_arr) for c, pg, (d, n) in _zip(starts, pbs, dt_arrs)]
+                    codes = np.concatenate([np.asarray(c.status) for c in carries])
                     overflow = ((codes & StatusFlag.NEIGHBOR_OVERFLOW) != 0) & ((codes & FAILURE_MASK) == 0)
                     if not overflow.any():
                         break
                     # Grow the shared capacity from the chunk's start and rerun the chunk.
-                    lists = _shared_lists(nfn, sp, np.asarray(chunk_start.state.x),
-                                          extra_capacity=max(4, chunk_start.nbrs.idx.shape[-1] // 2))
-                    chunk_start = dataclasses.replace(chunk_start, nbrs=_shard(lists, mesh))
+                    capacity = starts[0].nbrs.idx.shape[-1]
+                    starts = _regrow(nfn, sp, starts, capacity + max(4, capacity // 2), mesh)
                     regrowths += 1
-                saved.append(carry.state)
+                saved.append([c.state for c in carries])
                 ok_frames.append((codes & FAILURE_MASK) == 0)
                 if bar is not None:
                     bar.update(1)
             host = jax.device_get(saved)
             keep = len(members)
-            frames_x.append(np.stack([s.x[:keep] for s in host], axis=1))
-            frames_v.append(np.stack([s.v[:keep] for s in host], axis=1))
-            frames_rho.append(np.stack([s.rho[:keep] for s in host], axis=1))
+
+            def stacked(field, host=host, keep=keep):
+                return np.stack([np.concatenate([getattr(s, field) for s in frame])[:keep] for frame in host], axis=1)
+
+            frames_x.append(stacked("x"))
+            frames_v.append(stacked("v"))
+            frames_rho.append(stacked("rho"))
             valid_all.append(np.stack(ok_frames, axis=1)[:keep])
-            codes = np.asarray(carry.status)[:keep]
+            final = jax.device_get([(c.status, c.fail_step, c.t, c.fail_particle, c.step) for c in carries])
+            code, fail_step, t_fail, particle, steps = (np.concatenate(col)[:keep] for col in _zip(*final))
             for i in range(keep):
-                failed = int(codes[i]) & FAILURE_MASK
+                failed = int(code[i]) & FAILURE_MASK
                 statuses.append(Status(
-                    code=failed, step=int(np.asarray(carry.fail_step)[i]),
-                    time=float(np.asarray(carry.t)[i]) if failed else float("nan"),
-                    particle=int(np.asarray(carry.fail_particle)[i]),
+                    code=failed, step=int(fail_step[i]),
+                    time=float(t_fail[i]) if failed else float("nan"),
+                    particle=int(particle[i]),
                 ))
-            steps_all.append(np.asarray(carry.step)[:keep])
+            steps_all.append(steps)
             dts.append(dt[:keep])
         if bar is not None:
             bar.close()

@@ -10,8 +10,8 @@ With h the kernel's **support radius** (not the smoothing length; h = 2·dx by d
 - capillary:       dt <= 0.25 sqrt(ρ0 h³/(2πσ)),  when the model has CSF surface tension
 
 (Monaghan 1992; Morris, Fox & Zhu 1997.) Maxima run over fluid particles. A run flags
-`StatusFlag.TIMESTEP` when its dt exceeds ``DT_TOLERANCE`` times the limit of the current
-state: the coefficients carry a safety margin of about two, and velocities and sound speeds
+`StatusFlag.TIMESTEP` when its dt exceeds ``Params.dt_tolerance`` (default ``DT_TOLERANCE``)
+times the limit of the current state: the coefficients carry a safety margin of about two, and velocities and sound speeds
 grow during a run, so a dt chosen at t = 0 may drift a little past the limit without harm.
 """
 

@@ -59,6 +59,12 @@ def test_negative_dt(scene):
         js.simulate(_with_params(scene, dt=-1e-3), 0.1)
 
 
+@pytest.mark.parametrize("value", [0.0, -1.0, float("nan")])
+def test_bad_dt_tolerance(scene, value):
+    with pytest.raises(js.ConfigError, match=r"Params.dt_tolerance: must be a scalar > 0 \(inf disables the check\)"):
+        js.simulate(_with_params(scene, dt_tolerance=value), 0.1)
+
+
 def test_non_scalar_param(scene):
     with pytest.raises(js.ConfigError, match="Params.nu: must be a finite scalar"):
         js.simulate(_with_params(scene, nu=np.array([0.1, 0.2])), 0.1)
