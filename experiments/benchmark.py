@@ -224,7 +224,7 @@ def main(argv=None):
         sweeps = []
         cases = [(1, None), (4, None)] if args.quick else [(1, None), (4, None), (16, None), (64, None), (16, 16)]
         for members, vectorize in cases:
-            row = bench_sweep(members, vectorize=vectorize)
+            row = bench_sweep(members, vectorize=vectorize, repeats=3 if members <= 16 else 1)
             sweeps.append(row)
             print(f"sweep B={members:3d} vectorize={row['vectorize']}: {row['member_particle_steps_per_s'] / 1e6:6.2f} "
                   f"M member-particle-steps/s (solo runs of the same members {row['solo_particle_steps_per_s'] / 1e6:.2f} M), "

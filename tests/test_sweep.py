@@ -39,12 +39,15 @@ def test_grid_members_equal_solo_runs(tgv_small, grid):
     assert grid.dt[1] < grid.dt[0]
 
 
-def test_failing_member_keeps_its_status_and_the_others_are_unaffected(tgv_small, grid):
+@pytest.mark.parametrize("vectorize", [1, 4])
+def test_failing_member_keeps_its_status_and_the_others_are_unaffected(tgv_small, grid, vectorize):
+    # vectorize=4 runs the four members as one vmapped loop (the accelerator default): the
+    # loop goes on while any member has steps left and holds the others.
     base = member_params(tgv_small.params, nu=NU, stiffness=STIFFNESS)
     dt = np.zeros(4)
     dt[2] = 3.0 * grid.dt[2]  # beyond the acoustic limit
     batch = base.replace(dt=dt)
-    sw = js.sweep(tgv_small, t_end=0.03, n_frames=4, params=batch)
+    sw = js.sweep(tgv_small, t_end=0.03, n_frames=4, params=batch, vectorize=vectorize)
     assert sw.status[2].flags == [js.StatusFlag.TIMESTEP] and sw.status[2].step == 0
     assert not sw.valid[2, 1:].any() and sw.valid[2, 0]
     for i in (0, 1, 3):
@@ -70,6 +73,8 @@ def test_sweep_errors(tgv_small):
         js.sweep(tgv_small, 0.01)
     with pytest.raises(js.ConfigError, match="Params.nu: must be >= 0, got -0.1"):
         js.sweep(tgv_small, 0.01, nu=[0.01, -0.1])
+    with pytest.raises(js.ConfigError, match="vectorize must be an integer >= 1, got 0"):
+        js.sweep(tgv_small, 0.01, nu=[0.01], vectorize=0)
 
 
 def test_sharded_sweep_equals_unsharded(tmp_path):

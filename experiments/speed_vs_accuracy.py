@@ -1,0 +1,196 @@
+"""Speed against accuracy: error against wall time for each method variant and resolution.
+
+    python experiments/speed_vs_accuracy.py            # every variant at 4 resolutions
+    python experiments/speed_vs_accuracy.py --quick    # reference method only, small (the test)
+
+Three scenes with a known answer:
+
+- Taylor–Green (Re = 100): L2 velocity error against the exact decay at t = 0.5, relative to U;
+- Poiseuille start-up: max |u − series| / u_max at ν t/L² = 0.225;
+- 2D dam break: max |Z − Z_Martin–Moyce| for T <= 2.5.
+
+Each variant changes one choice of the scene's reference method (kernel with its usual
+support, density method, δ-SPH, viscosity form, integrator, float64). Wall time is the
+simulation's, compilation excluded (reported apart). For each scene the plot shows error
+against wall time, one line per variant through its resolutions, with the Pareto front (no
+other run is both faster and more accurate) circled.
+
+Writes experiments/results/speed_vs_accuracy_<scene>.{csv,png}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+
+import numpy as np
+
+import jaxsph as js
+from jaxsph.io import atomic_path
+
+RESULTS = os.path.join(os.path.dirname(__file__), "results")
+
+
+def _tgv(n, kernel="wendland_c2", h_over_dx=3.0, density="summation", viscosity="morris",
+         integrator="leapfrog", dtype=np.float32):
+    # Particle shifting needs the leapfrog's half-step velocity; symplectic Euler runs without it.
+    model = js.Model(kernel=kernel, density=density, eos="linear", viscosity=viscosity, integrator=integrator,
+                     particle_shifting=integrator == "leapfrog")
+    return js.scenes.taylor_green(nx=n, reynolds=100.0, model=model, h_over_dx=h_over_dx, dtype=dtype)
+
+
+def _poiseuille(n, kernel="cubic_spline", h_over_dx=2.0, density="summation", viscosity="morris",
+                integrator="leapfrog", dtype=np.float32):
+    model = js.Model(kernel=kernel, density=density, eos="linear", viscosity=viscosity, integrator=integrator,
+                     walls="no_slip", gravity=True)
+    return js.scenes.poiseuille(ny=n, model=model, h_over_dx=h_over_dx, dtype=dtype)
+
+
+def _dam(n, kernel="wendland_c2", h_over_dx=3.0, density="continuity", diffusion=True, integrator="leapfrog",
+         dtype=np.float32):
+    model = js.Model(kernel=kernel, density=density, eos="tait", viscosity="monaghan", integrator=integrator,
+                     walls="no_slip", gravity=True, density_diffusion=diffusion)
+    return js.scenes.dam_break(dx=1.0 / n, model=model, h_over_dx=h_over_dx, dtype=dtype)
+
+
+VARIANTS = {
+    "taylor_green": {
+        "reference (Wendland C2 h=3dx, summation, Morris, leapfrog, f32)": {},
+        "cubic spline h=2dx": dict(kernel="cubic_spline", h_over_dx=2.0),
+        "quintic spline h=3dx": dict(kernel="quintic_spline", h_over_dx=3.0),
+        "continuity density": dict(density="continuity"),
+        "Laplacian viscosity": dict(viscosity="laplacian"),
+        "symplectic Euler (no shifting)": dict(integrator="symplectic_euler"),
+        "float64": dict(dtype=np.float64),
+    },
+    "poiseuille": {
+        "reference (cubic spline h=2dx, summation, Morris, leapfrog, f32)": {},
+        "Wendland C2 h=3dx": dict(kernel="wendland_c2", h_over_dx=3.0),
+        "quintic spline h=3dx": dict(kernel="quintic_spline", h_over_dx=3.0),
+        "continuity density": dict(density="continuity"),
+        "Laplacian viscosity": dict(viscosity="laplacian"),
+        "symplectic Euler": dict(integrator="symplectic_euler"),
+        "float64": dict(dtype=np.float64),
+    },
+    "dam_break": {
+        "reference (Wendland C2 h=3dx, continuity + delta-SPH, leapfrog, f32)": {},
+        "cubic spline h=2dx": dict(kernel="cubic_spline", h_over_dx=2.0),
+        "continuity without delta-SPH": dict(diffusion=False),
+        "summation density": dict(density="summation", diffusion=False),
+        "symplectic Euler": dict(integrator="symplectic_euler"),
+        "float64": dict(dtype=np.float64),
+    },
+}
+BUILD = {"taylor_green": _tgv, "poiseuille": _poiseuille, "dam_break": _dam}
+FULL = {"taylor_green": [16, 24, 32, 48], "poiseuille": [6, 8, 10, 14], "dam_break": [10, 15, 20]}
+QUICK = {"taylor_green": [12, 24], "poiseuille": [6, 10], "dam_break": [8]}  # dam break to T = 1
+# Variants whose error must fall with resolution (the quick test checks them).
+CONVERGENT = ("taylor_green", "poiseuille")
+
+
+def measure(name, n, options, dam_T=2.5):
+    """Run one variant at one resolution; returns (error, wall time, compile time, status)."""
+    scene = BUILD[name](n, **options)
+    if name == "taylor_green":
+        t = 0.5  # after the shifting's reorganisation of the stretched lattice near t = 0.2
+        res = js.simulate(scene, t_end=t, n_frames=2, throw=False)
+        error = float(scene.meta["velocity_error"](res.frames.x[-1], res.frames.v[-1], t)) if res.status.ok else np.nan
+    elif name == "poiseuille":
+        t = 0.225  # ν t / L² with L = 1 mm, ν = 1e-6
+        res = js.simulate(scene, t_end=t, n_frames=2, throw=False)
+        fluid = res.kind == js.FLUID
+        y, u = res.frames.x[-1][fluid, 1], res.frames.v[-1][fluid, 0]
+        error = float(np.max(np.abs(u - scene.meta["exact_velocity"](y, t))) / scene.meta["u_max"])
+        error = error if res.status.ok else np.nan
+    else:
+        ts = scene.meta["time_scale"]
+        res = js.simulate(scene, t_end=dam_T * ts, n_frames=int(round(dam_T * 10)) + 1, throw=False)
+        T = res.frames.t / ts
+        Z = np.asarray(js.probes.front_position(res.frames.x, res.kind)) / scene.meta["a"]
+        T_ref, Z_ref = js.scenes.martin_moyce_front()
+        sel = T_ref <= dam_T
+        error = float(np.max(np.abs(np.interp(T_ref[sel], T[: len(Z)], Z) - Z_ref[sel]))) if res.status.ok else np.nan
+    return error, res.wall_time - res.compile_time, res.compile_time, res.status.message, scene.state.n
+
+
+def pareto(rows):
+    """Mark the rows no other row beats in both wall time and error."""
+    for r in rows:
+        r["pareto"] = bool(np.isfinite(r["error"])) and not any(
+            o is not r and np.isfinite(o["error"]) and o["wall_s"] <= r["wall_s"] and o["error"] <= r["error"]
+            and (o["wall_s"] < r["wall_s"] or o["error"] < r["error"]) for o in rows)
+    return rows
+
+
+def run_scene(name, resolutions, variants):
+    rows = []
+    for label in variants:
+        for n in resolutions:
+            error, wall, compile_s, status, particles = measure(name, n, VARIANTS[name][label],
+                                                                dam_T=2.5 if len(resolutions) > 1 else 1.0)
+            rows.append(dict(scene=name, variant=label, resolution=n, particles=particles, error=error,
+                             wall_s=wall, compile_s=compile_s, status=status))
+            print(f"{name:12s} {label[:40]:40s} n={n:3d}: error {error:.4g}, {wall:.2f} s (+{compile_s:.1f} s compile)"
+                  f" {status}", flush=True)
+    return pareto(rows)
+
+
+def write_csv(path, rows):
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    print(f"wrote {path}")
+
+
+def plot(name, rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    for label in dict.fromkeys(r["variant"] for r in rows):
+        sel = [r for r in rows if r["variant"] == label]
+        ax.plot([r["wall_s"] for r in sel], [r["error"] for r in sel], "o-", ms=4, label=label)
+    front = sorted((r for r in rows if r["pareto"]), key=lambda r: r["wall_s"])
+    ax.plot([r["wall_s"] for r in front], [r["error"] for r in front], "o", ms=11, mfc="none", mec="k",
+            label="Pareto front")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("wall time (s, compilation excluded)")
+    ax.set_ylabel({"taylor_green": "L2 velocity error / U at t = 0.5",
+                   "poiseuille": "max |u - series| / u_max at νt/L² = 0.225",
+                   "dam_break": "max |Z - Z_MM| for T <= 2.5"}[name])
+    ax.set_title(f"{name}: error against wall time (resolutions {sorted({r['resolution'] for r in rows})})")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    print(f"wrote {path}")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description="error against wall time per method variant")
+    parser.add_argument("--quick", action="store_true", help="the reference method at small resolutions")
+    parser.add_argument("--scenes", nargs="*", choices=list(VARIANTS), default=list(VARIANTS))
+    parser.add_argument("--out", default=RESULTS, help="folder for the CSV and PNG files")
+    parser.add_argument("--no-plot", action="store_true")
+    args = parser.parse_args(argv)
+    table = {}
+    for name in args.scenes:
+        variants = list(VARIANTS[name])[:1] if args.quick else list(VARIANTS[name])
+        rows = run_scene(name, (QUICK if args.quick else FULL)[name], variants)
+        table[name] = rows
+        write_csv(os.path.join(args.out, f"speed_vs_accuracy_{name}.csv"), rows)
+        if not args.no_plot:
+            plot(name, rows, os.path.join(args.out, f"speed_vs_accuracy_{name}.png"))
+    return table
+
+
+if __name__ == "__main__":
+    main()
