@@ -10,8 +10,9 @@ Three scenes with a known answer:
 - 2D dam break: max |Z − Z_Martin–Moyce| for T <= 2.5.
 
 Each variant changes one choice of the scene's reference method (kernel with its usual
-support, density method, δ-SPH, viscosity form, integrator, float64). Wall time is the
-simulation's, compilation excluded (reported apart). For each scene the plot shows error
+support, density method, δ-SPH, viscosity form, integrator, float64). Each case runs twice:
+the wall time is the second, warm run's; the first call's extra time (tracing, lowering and
+compiling the program) is reported apart. For each scene the plot shows error
 against wall time, one line per variant through its resolutions, with the Pareto front (no
 other run is both faster and more accurate) circled.
 
@@ -23,6 +24,10 @@ from __future__ import annotations
 import argparse
 import csv
 import os
+
+import jax
+
+jax.config.update("jax_enable_x64", True)  # for the float64 variant; the others stay float32
 
 import numpy as np
 
@@ -89,29 +94,37 @@ QUICK = {"taylor_green": [12, 24], "poiseuille": [6, 10], "dam_break": [8]}  # d
 CONVERGENT = ("taylor_green", "poiseuille")
 
 
+def _run(scene, t_end, n_frames):
+    """Simulate twice: the first call traces and compiles, the second is the warm run timed."""
+    cold = js.simulate(scene, t_end=t_end, n_frames=n_frames, throw=False)
+    warm = js.simulate(scene, t_end=t_end, n_frames=n_frames, throw=False)
+    return warm, cold.wall_time - warm.wall_time
+
+
 def measure(name, n, options, dam_T=2.5):
-    """Run one variant at one resolution; returns (error, wall time, compile time, status)."""
+    """Run one variant at one resolution; returns (error, warm wall time, first-call overhead
+    (tracing and compilation), status, particles)."""
     scene = BUILD[name](n, **options)
     if name == "taylor_green":
         t = 0.5  # after the shifting's reorganisation of the stretched lattice near t = 0.2
-        res = js.simulate(scene, t_end=t, n_frames=2, throw=False)
+        res, overhead = _run(scene, t, 2)
         error = float(scene.meta["velocity_error"](res.frames.x[-1], res.frames.v[-1], t)) if res.status.ok else np.nan
     elif name == "poiseuille":
         t = 0.225  # ν t / L² with L = 1 mm, ν = 1e-6
-        res = js.simulate(scene, t_end=t, n_frames=2, throw=False)
+        res, overhead = _run(scene, t, 2)
         fluid = res.kind == js.FLUID
         y, u = res.frames.x[-1][fluid, 1], res.frames.v[-1][fluid, 0]
         error = float(np.max(np.abs(u - scene.meta["exact_velocity"](y, t))) / scene.meta["u_max"])
         error = error if res.status.ok else np.nan
     else:
         ts = scene.meta["time_scale"]
-        res = js.simulate(scene, t_end=dam_T * ts, n_frames=int(round(dam_T * 10)) + 1, throw=False)
+        res, overhead = _run(scene, dam_T * ts, int(round(dam_T * 10)) + 1)
         T = res.frames.t / ts
         Z = np.asarray(js.probes.front_position(res.frames.x, res.kind)) / scene.meta["a"]
         T_ref, Z_ref = js.scenes.martin_moyce_front()
         sel = T_ref <= dam_T
         error = float(np.max(np.abs(np.interp(T_ref[sel], T[: len(Z)], Z) - Z_ref[sel]))) if res.status.ok else np.nan
-    return error, res.wall_time - res.compile_time, res.compile_time, res.status.message, scene.state.n
+    return error, res.wall_time, overhead, res.status.message, scene.state.n
 
 
 def pareto(rows):
@@ -130,8 +143,9 @@ def run_scene(name, resolutions, variants):
             error, wall, compile_s, status, particles = measure(name, n, VARIANTS[name][label],
                                                                 dam_T=2.5 if len(resolutions) > 1 else 1.0)
             rows.append(dict(scene=name, variant=label, resolution=n, particles=particles, error=error,
-                             wall_s=wall, compile_s=compile_s, status=status))
-            print(f"{name:12s} {label[:40]:40s} n={n:3d}: error {error:.4g}, {wall:.2f} s (+{compile_s:.1f} s compile)"
+                             wall_s=wall, first_call_overhead_s=compile_s, status=status))
+            print(f"{name:12s} {label[:40]:40s} n={n:3d}: error {error:.4g}, {wall:.2f} s "
+                  f"(+{compile_s:.1f} s tracing and compiling on the first call)"
                   f" {status}", flush=True)
     return pareto(rows)
 
@@ -160,7 +174,7 @@ def plot(name, rows, path):
             label="Pareto front")
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("wall time (s, compilation excluded)")
+    ax.set_xlabel("wall time of a warm run (s)")
     ax.set_ylabel({"taylor_green": "L2 velocity error / U at t = 0.5",
                    "poiseuille": "max |u - series| / u_max at νt/L² = 0.225",
                    "dam_break": "max |Z - Z_MM| for T <= 2.5"}[name])
@@ -180,11 +194,25 @@ def main(argv=None):
     parser.add_argument("--scenes", nargs="*", choices=list(VARIANTS), default=list(VARIANTS))
     parser.add_argument("--out", default=RESULTS, help="folder for the CSV and PNG files")
     parser.add_argument("--no-plot", action="store_true")
+    parser.add_argument("--variants", nargs="*", help="run only the variants whose label contains one of these")
+    parser.add_argument("--merge", action="store_true",
+                        help="replace those variants' rows in the existing CSV instead of writing a new one")
     args = parser.parse_args(argv)
     table = {}
     for name in args.scenes:
         variants = list(VARIANTS[name])[:1] if args.quick else list(VARIANTS[name])
+        if args.variants:
+            variants = [v for v in variants if any(key in v for key in args.variants)]
         rows = run_scene(name, (QUICK if args.quick else FULL)[name], variants)
+        path = os.path.join(args.out, f"speed_vs_accuracy_{name}.csv")
+        if args.merge and os.path.exists(path):
+            with open(path, newline="") as f:
+                kept = [r for r in csv.DictReader(f) if r["variant"] not in variants]
+            for r in kept:
+                r.update(resolution=int(r["resolution"]), particles=int(r["particles"]), error=float(r["error"]),
+                         wall_s=float(r["wall_s"]), first_call_overhead_s=float(r["first_call_overhead_s"]))
+            order = list(VARIANTS[name])
+            rows = pareto(sorted(kept + rows, key=lambda r: (order.index(r["variant"]), r["resolution"])))
         table[name] = rows
         write_csv(os.path.join(args.out, f"speed_vs_accuracy_{name}.csv"), rows)
         if not args.no_plot:
