@@ -32,7 +32,7 @@ jax.config.update("jax_enable_x64", True)  # for the float64 variant; the others
 import numpy as np
 
 import jaxsph as js
-from jaxsph.io import atomic_path
+from jaxsph.io import atomic_path, write_rows
 
 RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
@@ -151,11 +151,7 @@ def run_scene(name, resolutions, variants):
 
 
 def write_csv(path, rows):
-    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    write_rows(path, rows)
     print(f"wrote {path}")
 
 

@@ -29,7 +29,6 @@ stability_ideal_gas.png.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import os
 
@@ -37,7 +36,7 @@ import numpy as np
 
 import jaxsph as js
 from jaxsph import eos as eos_lib
-from jaxsph.io import atomic_path
+from jaxsph.io import atomic_path, write_rows
 from jaxsph.model import FLUID
 
 RESULTS = os.path.join(os.path.dirname(__file__), "results")
@@ -132,11 +131,16 @@ def pairing(kernel, h_over_dx, nx, crossings=20.0):
 
 
 def _write_csv(path, rows):
-    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    write_rows(path, rows)
+    print(f"wrote {path}")
+
+
+def _save(fig, path):
+    import matplotlib.pyplot as plt
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
     print(f"wrote {path}")
 
 
@@ -193,10 +197,7 @@ def _plot_maps(rows, limits, path):
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in colours]
     fig.legend(handles, OUTCOMES, loc="upper center", ncol=4, fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.97))
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    print(f"wrote {path}")
+    _save(fig, path)
 
 
 def _plot_pairing(rows, positions, path):
@@ -222,10 +223,7 @@ def _plot_pairing(rows, positions, path):
         ax.set_ylim(0, 0.5)
         ax.set_title(f"{kernel}, h = {worst:g} dx, after 20 h/c0")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    print(f"wrote {path}")
+    _save(fig, path)
 
 
 def _plot_ideal_gas(sweeps, rows, path):
@@ -251,10 +249,7 @@ def _plot_ideal_gas(sweeps, rows, path):
         ax.set_aspect("equal")
         ax.set_title(f"{label}: T = {sw.frames.t[last] / ts:.2f}, {sw.status[b].message}", fontsize=9)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    print(f"wrote {path}")
+    _save(fig, path)
 
 
 def main(argv=None):

@@ -28,6 +28,7 @@ __all__ = [
     "model_to_json",
     "read_vtu",
     "save_result",
+    "write_rows",
     "write_vtu_series",
 ]
 
@@ -52,6 +53,18 @@ def atomic_path(path):
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp)
         raise
+
+
+def write_rows(path, rows):
+    """Write ``rows`` (dicts with the same keys) as a CSV table through `atomic_path`; floats
+    are written with 6 significant digits."""
+    import csv
+
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
 
 
 def _h5py():

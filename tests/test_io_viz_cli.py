@@ -39,6 +39,17 @@ def test_atomic_path_leaves_the_target_alone_on_failure(tmp_path):
     assert target.read_text() == "new"
 
 
+def test_write_rows_table(tmp_path):
+    import csv
+
+    path = tmp_path / "table.csv"
+    io.write_rows(path, [dict(name="a", n=3, error=0.123456789), dict(name="b", n=4, error=float("nan"))])
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows == [dict(name="a", n="3", error="0.123457"), dict(name="b", n="4", error="nan")]
+    assert sorted(os.listdir(tmp_path)) == ["table.csv"]
+
+
 def test_hdf5_trajectory_round_trip(short_run, tmp_path):
     res, path = short_run
     back = io.load_result(path)
