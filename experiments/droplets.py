@@ -36,9 +36,9 @@ def main():
     for name, coefficient in (("csf", 1.0), ("cohesion", 1.0), ("cohesion", 2.0)):
         scene = js.scenes.droplet(nx=15, nu=0.05, sigma=coefficient)
         scene = scene.replace(model=scene.model.replace(surface_tension=name))
-        res = js.simulate(scene, t_end=5.0, n_frames=101)
+        res = js.simulate(scene, t_end=5.0, n_frames=251)
         p = inner_pressure(scene, res)
-        mean = float(p[50:].mean())
+        mean = float(p[125:].mean())
         resting[(name, coefficient)] = (res.frames.t, p)
         rows.append(["resting", name, coefficient, f"{mean:.4g}", f"{mean * scene.meta['radius']:.4g}", res.status.message])
         print(f"resting drop {name} coefficient {coefficient}: inner pressure {mean:.4f} -> sigma_eff = {mean:.4f} "
@@ -57,11 +57,15 @@ def main():
     rows.append(["oscillating", "csf", 1.0, f"{period:.4g}", f"{rayleigh:.4g}", f"{rayleigh_eff:.4g}"])
     print(f"oscillating drop: period {period:.3f}, Rayleigh {rayleigh:.3f} (with sigma_eff {rayleigh_eff:.3f})")
     # Square drop (CSF).
-    sq = js.scenes.square_droplet(nx=15, nu=0.1)
-    sq_res = js.simulate(sq, t_end=2.0, n_frames=41, throw=False)
-    circ = np.array([js.scenes.circularity(x) for x in sq_res.frames.x])
-    rows.append(["square", "csf", 1.0, f"{circ.max():.4g}", f"{circ[-1]:.4g}", sq_res.status.message])
-    print(f"square drop: circularity max {circ.max():.3f}, final {circ[-1]:.3f}")
+    squares = {}
+    for nu in (0.3, 0.1):  # the scene's default, and an underdamped drop
+        sq = js.scenes.square_droplet(nx=15, nu=nu)
+        sq_res = js.simulate(sq, t_end=2.0, n_frames=41, throw=False)
+        circ = np.array([js.scenes.circularity(x) for x in sq_res.frames.x])
+        squares[nu] = (sq_res.frames.t, circ)
+        late = circ[sq_res.frames.t >= 0.5]
+        rows.append([f"square nu={nu:g}", "csf", 1.0, f"{circ.max():.4g}", f"{late.min():.4g}", sq_res.status.message])
+        print(f"square drop nu={nu:g}: circularity max {circ.max():.3f}, lowest from t = 0.5 on {late.min():.3f}")
 
     path = os.path.join(RESULTS, "droplets.csv")
     with atomic_path(path) as tmp:
@@ -70,7 +74,7 @@ def main():
             w.writerow(["case", "model", "coefficient", "value_1", "value_2", "value_3"])
             w.writerows(rows)
     print(f"wrote {path} (resting: inner pressure, sigma_eff, status; oscillating: period, Rayleigh, "
-          f"Rayleigh with sigma_eff; square: max and final circularity, status)")
+          f"Rayleigh with sigma_eff; square: max circularity, lowest from t = 0.5 on, status)")
 
     import matplotlib
 
@@ -78,8 +82,11 @@ def main():
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    for (name, k), (t, p) in resting.items():
-        axes[0].plot(t, p, label=f"{name}, coefficient {k:g}")
+    window = 50  # one time unit of frames
+    for i, ((name, k), (t, p)) in enumerate(resting.items()):
+        axes[0].plot(t, p, color=f"C{i}", lw=0.3, alpha=0.5)
+        smooth = np.convolve(p, np.ones(window) / window, mode="valid")
+        axes[0].plot(t[window - 1:], smooth, color=f"C{i}", label=f"{name}, coefficient {k:g} (1 s mean)")
     axes[0].axhline(1.0, color="k", ls=":", label="σ/R (CSF target)")
     axes[0].set_xlabel("t"), axes[0].set_ylabel("inner pressure"), axes[0].legend(fontsize=8)
     axes[0].set_title("resting drop, R = 1, nx = 15")
@@ -91,7 +98,9 @@ def main():
                  label=f"Rayleigh with σ_eff = {sigma_eff:.2f}: {rayleigh_eff:.2f}")
     axes[1].set_xlabel("t"), axes[1].set_ylabel("(Ixx − Iyy)/(Ixx + Iyy)"), axes[1].legend(fontsize=8)
     axes[1].set_title(f"mode-2 oscillation: measured period {period:.2f}")
-    axes[2].plot(sq_res.frames.t, circ, "o-", ms=3)
+    for nu, (t_sq, circ) in squares.items():
+        axes[2].plot(t_sq, circ, "o-", ms=3, label=f"ν = {nu:g}" + (" (default)" if nu == 0.3 else ""))
+    axes[2].legend(fontsize=8)
     axes[2].axhline(0.97, color="k", ls=":"), axes[2].axhline(math.pi / 4, color="0.5", ls=":")
     axes[2].set_xlabel("t"), axes[2].set_ylabel("circularity 4πA/P²"), axes[2].set_title("square drop, nx = 15")
     fig.tight_layout()

@@ -90,8 +90,9 @@ class Model:
         continuity density, δ = ``Params.delta`` (with gravity, the hydrostatic part of the
         density difference is left out, after Fourtakas et al. 2019).
       surface_tension: ``"none"``, ``"csf"`` (colour-field continuum surface force, σ =
-        ``Params.sigma``) or ``"cohesion"`` (the seed's pairwise cohesion, κ =
-        ``Params.sigma``); see `jaxsph.surface_tension`. CSF adds the capillary time-step limit.
+        ``Params.sigma``), ``"csf_laplacian"`` (the seed's −σ∇²c n̂ form) or ``"cohesion"``
+        (the seed's pairwise cohesion, κ = ``Params.sigma``); see `jaxsph.surface_tension`.
+        The CSF forms add the capillary time-step limit.
     """
 
     dim: int = 2

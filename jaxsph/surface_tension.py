@@ -4,16 +4,21 @@ With c = 1 on fluid particles (a single fluid in void) and V_b = m_b/ρ_b:
 
 - colour field   c_a = Σ_b V_b W_ab;  normal n_a = ∇c_a = Σ_b V_b ∇_a W_ab (it points into
   the fluid and vanishes in the interior);  ∇²c_a = Σ_b V_b ∇²W_ab
-- ``csf`` (Müller et al. 2003, the seed's form):  dv_a/dt = −(σ/ρ_a) ∇²c_a n_a/|n_a| where
-  |n_a| > ``NORMAL_THRESHOLD``/h, else 0 (interior particles feel nothing, and nothing
-  divides by a vanishing |n|). Integrated across the interface the force is σκ along the
-  inward normal (κ the curvature), so a drop of radius R holds a pressure jump Δp = σ/R
-  (2D) or 2σ/R (3D); σ = ``Params.sigma`` in N/m (N/m^(d−2) per unit depth in 2D).
+- ``csf`` (Brackbill, Kothe & Zemach 1992):  dv_a/dt = σ κ_a n̂_a δ_a/ρ_a with the curvature
+  κ = −∇·n̂ of `curvature` and the single-phase surface delta δ = 2|∇c| (see
+  `csf_curvature_acceleration`), i.e. 2σκ_a n_a/ρ_a on particles with |n_a| >
+  ``NORMAL_THRESHOLD``/h (interior particles feel nothing, and nothing divides by a
+  vanishing |n|). Integrated across the interface the force is σκ along the inward normal,
+  so a drop of radius R holds a pressure jump Δp = σ/R (2D) or 2σ/R (3D); σ =
+  ``Params.sigma`` in N/m (N/m^(d−2) per unit depth in 2D).
+- ``csf_laplacian`` (Müller et al. 2003, the seed's form):  dv_a/dt = −(σ/ρ_a) ∇²c_a n_a/|n_a|
+  under the same threshold. On a single fluid in void ∇²c > 0 at the outermost particles,
+  so it pushes them out; kept for fluids surrounded by particles.
 - ``cohesion`` (the seed's):  dv_a/dt = −(κ/m_a) Σ_b m_b W_ab x_ab,  κ = ``Params.sigma``.
   A pairwise attraction with no physical σ: its effective σ follows from the Laplace
   pressure of a resting drop and is calibrated in ``experiments/droplets.py``.
 
-Both act between fluid particles only.
+All act between fluid particles only.
 """
 
 from __future__ import annotations
@@ -76,25 +81,41 @@ def capillary_dt(rho, params):
 def curvature(pairs, grad_w, normal, m, rho, kind, params):
     """κ_a = −∇·n̂ from the unit normals n̂ = n/|n| of surface particles, ``[n]``.
 
-    ∇·n̂_a ≈ Σ_b V_b (n̂_b − n̂_a)·∇_a W_ab / N_a over neighbours b with a valid normal
-    (|n_b| > NORMAL_THRESHOLD/h), N_a = −(1/d) Σ_b V_b x_ab·∇_a W_ab over the same
-    neighbours (1 in a full support; Morris 2000). κ is 0 where the particle has no valid
-    normal. On a 2D drop the normalisation over the thin surface layer makes κ about 2/R
-    while |∇c| integrates to about ½ across the particles, so the force integrates to
-    σ/R per unit length (checked in tests/test_surface_tension.py).
+    Only the tangential part of the divergence is taken, with a tangential normalisation
+    (P = I − n̂_a n̂_aᵀ the projection onto the tangent plane of particle a):
+
+        κ_a = −Σ_b V_b (n̂_b − n̂_a)·P∇_a W_ab / N_a,   N_a = −1/(d−1) Σ_b V_b (P x_ab)·(P∇_a W_ab)
+
+    over neighbours b with a valid normal (|n_b| > NORMAL_THRESHOLD/h). Those neighbours
+    lie in a layer about two particles thick, spread along the surface but not across it;
+    the isotropic normalisation −(1/d) Σ V x·∇W would count the missing normal extent and
+    return about twice the curvature on a well-resolved outline, and a packing-dependent
+    multiple of it otherwise (2.0/R on a lattice-cut drop, 1.4/R once it relaxes). The
+    tangential form gives 1.04/R (spread 0.08/R) on relaxed drops at 15 and 30 particles per
+    radius. κ is 0 where the particle has no valid normal.
     """
     norm2 = jnp.sum(normal * normal, axis=-1)
     valid = (kind == FLUID) & (norm2 > (NORMAL_THRESHOLD / params.h) ** 2)
     n_hat = jnp.where(valid[:, None], normal / jnp.sqrt(jnp.where(valid, norm2, 1.0))[:, None], 0.0)
     vol_b = jnp.where(gather(valid, pairs.idx), _fluid_volumes(pairs, m, rho, kind), 0.0)
     n_b = jnp.swapaxes(n_hat[jnp.minimum(pairs.idx, n_hat.shape[0] - 1)], 1, 2)
-    div = jnp.sum(vol_b * jnp.sum((n_b - n_hat[:, :, None]) * grad_w, axis=1), axis=1)
+    tangential_grad = grad_w - n_hat[:, :, None] * jnp.sum(n_hat[:, :, None] * grad_w, axis=1)[:, None, :]
+    div = jnp.sum(vol_b * jnp.sum((n_b - n_hat[:, :, None]) * tangential_grad, axis=1), axis=1)
     dim = normal.shape[-1]
-    weight = -jnp.sum(vol_b * jnp.sum(pairs.dx * grad_w, axis=1), axis=1) / dim
+    # (P x)·(P ∇W) = x·P∇W since P is a symmetric projection.
+    weight = -jnp.sum(vol_b * jnp.sum(pairs.dx * tangential_grad, axis=1), axis=1) / (dim - 1)
     ok = valid & (weight > 0)
     return jnp.where(ok, -div / jnp.where(ok, weight, 1.0), 0.0)
 
 
 def csf_curvature_acceleration(kappa, normal, rho, kind, params):
-    """σ κ n/ρ (Brackbill et al. 1992; n = ∇c points into the fluid), fluid only, ``[n, d]``."""
-    return jnp.where((kind == FLUID)[:, None], (params.sigma * kappa / rho)[:, None] * normal, 0.0)
+    """2σ κ n/ρ (Brackbill et al. 1992 with the single-phase delta; n = ∇c points into the
+    fluid), fluid only, ``[n, d]``.
+
+    The surface delta of a free surface is 2|∇c|, not |∇c|: the particles sample only the
+    inner half of the colour's fall from 1 to 0, which ends half a support outside the
+    outermost particles, so Σ_a V_a |∇c_a| is half the interface area (0.49-0.50 of the
+    perimeter on lattice-cut and relaxed drops at 15 and 30 particles per radius).
+    """
+    return jnp.where((kind == FLUID)[:, None], (2.0 * params.sigma * kappa / rho)[:, None] * normal, 0.0)
+

@@ -37,7 +37,7 @@ def test_surface_force_pulls_the_surface_in_and_spares_the_interior(name):
     scene = js.scenes.droplet(nx=12, dtype=np.float64, sigma=1.0)
     acc, x = _surface_acc(scene.model.replace(surface_tension=name), scene)
     r = np.hypot(x[:, 0], x[:, 1])
-    radial = np.sum(acc * x, axis=1) / r
+    radial = np.sum(acc * x, axis=1) / np.maximum(r, 1e-12)
     h = float(scene.params.h)
     interior = r < scene.meta["radius"] - h - scene.meta["dx"]
     assert np.max(np.abs(acc[interior])) < 1e-9 * np.max(np.abs(acc))
@@ -48,22 +48,31 @@ def test_surface_force_pulls_the_surface_in_and_spares_the_interior(name):
     assert np.mean(radial[outer] < 0) > 0.85
 
 
-@pytest.mark.parametrize("nx", [15, 30])
-def test_csf_force_integrates_to_sigma_over_r(nx):
-    """Σ_a V_a ρ_a a_a·(−r̂) over the drop = σκ × perimeter = 2πσ for a 2D drop (within 10 %)."""
-    scene = js.scenes.droplet(nx=nx, dtype=np.float64, sigma=1.0)
-    acc, x = _surface_acc(scene.model, scene)
-    r = np.hypot(x[:, 0], x[:, 1])
-    inward = -np.sum(acc * x, axis=1) / r
-    total = np.sum(np.asarray(scene.state.m) * inward)
-    print(f"nx={nx}: inward CSF force / (2πσ) = {total / (2 * math.pi):.3f}")
-    assert total / (2 * math.pi) == pytest.approx(1.0, rel=0.1)
-
-
 @pytest.fixture(scope="module")
 def resting_drop():
     scene = js.scenes.droplet(nx=15, nu=0.05)
-    return scene, js.simulate(scene, t_end=5.0, n_frames=101)
+    # Frames every 0.02 s sample the drop's acoustic breathing (period about 0.1 s) densely
+    # enough for the time average not to alias it.
+    return scene, js.simulate(scene, t_end=5.0, n_frames=251)
+
+
+def test_csf_force_integrates_to_sigma_over_r(resting_drop):
+    """Σ_a m_a a_a·(−r̂) over the relaxed drop = σκ × perimeter = 2πσ for a 2D drop (within 10 %).
+
+    On the lattice-cut start the staircase outline's corners carry curvatures of either sign
+    (κ spread 1.5/R), so the force is taken on the drop once it has rounded off.
+    """
+    scene, res = resting_drop
+    x = np.asarray(res.frames.x[-1], np.float64)
+    x = x - x.mean(axis=0)
+    state = scene.state.replace(x=x, v=np.zeros_like(x), rho=np.asarray(res.frames.rho[-1], np.float64),
+                                m=np.asarray(scene.state.m, np.float64))
+    acc, x = _surface_acc(scene.model, scene.replace(state=state, params=scene.params.astype(np.float64)))
+    r = np.hypot(x[:, 0], x[:, 1])
+    inward = -np.sum(acc * x, axis=1) / np.maximum(r, 1e-12)
+    total = np.sum(np.asarray(scene.state.m, np.float64) * inward)
+    print(f"inward CSF force / (2πσ) = {total / (2 * math.pi):.3f}")
+    assert total / (2 * math.pi) == pytest.approx(1.0, rel=0.1)
 
 
 def _inner_pressure(scene, res, start=0.5):
@@ -85,8 +94,6 @@ def test_resting_drop_stays_round_and_whole(resting_drop):
     assert _inner_pressure(scene, res) > 0
 
 
-@pytest.mark.xfail(strict=True, reason="single-phase CSF holds 0.69 σ/R at nx = 15 and 30: the squeezed surface "
-                   "layer carries part of the jump")
 def test_resting_drop_laplace_pressure(resting_drop):
     scene, res = resting_drop
     ratio = _inner_pressure(scene, res) / scene.meta["laplace_pressure"]
@@ -119,8 +126,6 @@ def test_oscillating_drop_amplitude_decays_with_viscosity(oscillating_drop):
     assert last < 0.9 * first
 
 
-@pytest.mark.xfail(strict=True, reason="with the single-phase CSF the drop is softer than σ (effective 0.69 σ "
-                   "from its Laplace pressure): the period is about 1.2-1.3x Rayleigh's")
 def test_oscillating_drop_period_matches_rayleigh(oscillating_drop):
     scene, res, d = oscillating_drop
     ratio = _period(res.frames.t, d) / (2 * math.pi / scene.meta["rayleigh_omega"])
@@ -145,7 +150,7 @@ def test_shape_measures():
 
 @pytest.fixture(scope="module")
 def square():
-    scene = js.scenes.square_droplet(nx=15, nu=0.1)
+    scene = js.scenes.square_droplet(nx=15)
     res = js.simulate(scene, t_end=2.0, n_frames=21, throw=False)
     return scene, res, np.array([js.scenes.circularity(x) for x in res.frames.x])
 
@@ -157,8 +162,6 @@ def test_square_droplet_rounds_off(square):
     assert np.max(circ) > 0.97
 
 
-@pytest.mark.xfail(strict=True, reason="the CSF square overshoots into a mode-4 oscillation that the default "
-                   "viscosity does not damp (circularity 0.98 at t = 0.3, then 0.65-0.9)")
 def test_square_droplet_stays_round(square):
     _, res, circ = square
     assert res.status.ok

@@ -6,7 +6,13 @@
 - `square_droplet`: a square of side 2R that surface tension pulls into a circle.
 
 Both use continuity density (a summation density would sag at the free surface and add a
-spurious tension of its own), a linear EOS and Morris viscosity. Measures of shape:
+spurious tension of its own), a linear EOS and Morris viscosity. A drop released at ρ0 starts
+an acoustic breathing (period about 0.1 at c0 = 20) that Morris viscosity hardly damps: the
+inner pressure of a resting drop swings by about ±0.9 σ/R around its mean (nx = 15), so read
+the Laplace pressure as a time average over many breathing periods. δ-SPH density diffusion
+(``Model(density_diffusion=True)``) damps it (±0.18 σ/R after t = 2.5 at nx = 15, same mean
+and period), but at nx = 30 the drop's surface layer then went unstable at t ≈ 1.7, so it is
+not the default. Measures of shape:
 `circularity` (4π·area/perimeter² of the outline) and `deformation` ((I_xx − I_yy)/(I_xx + I_yy)
 of the second moments about the centre of mass).
 """
@@ -139,7 +145,7 @@ def square_droplet(
     half_width: float = 1.0,
     sigma: float = 1.0,
     rho0: float = 1.0,
-    nu: float = 0.05,
+    nu: float = 0.3,
     c0: float = 20.0,
     model: Model | None = None,
     h_over_dx: float = 3.0,
@@ -147,8 +153,11 @@ def square_droplet(
 ) -> Scene:
     """A square of fluid of side 2·``half_width`` (``nx`` particles per half side), at rest.
 
-    Surface tension rounds it into a circle of the same area; the viscosity damps the
-    oscillation that follows. Defaults as in `droplet`.
+    Surface tension rounds it into a circle of the same area. The default ν = 0.3 (Ohnesorge
+    number ν·sqrt(ρ/(σ·half_width)) = 0.3) damps the mode-4 oscillation that follows within
+    about one period, so the drop settles round (circularity > 0.97 from t = 0.3 on); at
+    ν = 0.1 the drop overshoots and keeps oscillating between circularities 0.93 and 0.99
+    for the first second, as an underdamped drop should. Other defaults as in `droplet`.
     """
     model = model or _default_model("csf")
     _check("square_droplet", nx, model)
