@@ -143,17 +143,23 @@ def checkpoint_memory(n_steps=1000, save_every=50, nx=16):
                 temp_bytes=out)
 
 
-def bench_dam_break_2d(n_per_a=50, T_end=3.0):
+def bench_dam_break_2d(n_per_a=50, T_end=3.0, cfl=None, skin=None):
     """The 2D dam break at dx = a/n to T = T_end (float32, default model): wall time with and
-    without compilation, particle-steps/s, steps per simulated second, peak memory."""
+    without compilation, particle-steps/s, steps per simulated second, peak memory.
+
+    ``cfl`` and ``skin`` replace `Params.cfl` and the neighbour skin (None: the defaults)."""
     import resource
 
     scene = js.scenes.dam_break(dx=1.0 / n_per_a, dtype=np.float32)
+    if cfl is not None:
+        scene = scene.replace(params=scene.params.replace(cfl=cfl))
+    neighbors = js.NeighborConfig() if skin is None else js.NeighborConfig(skin=skin)
     t_end = T_end * scene.meta["time_scale"]
-    res = js.simulate(scene, t_end=t_end, n_frames=31)
+    res = js.simulate(scene, t_end=t_end, n_frames=31, neighbors=neighbors)
     n = scene.state.n
     return dict(
-        scene="dam_break_2d", dx_over_a=1.0 / n_per_a, particles=n, fluid=int(np.sum(res.kind == js.FLUID)),
+        scene="dam_break_2d", cfl=float(scene.params.cfl), skin=neighbors.skin,
+        dx_over_a=1.0 / n_per_a, particles=n, fluid=int(np.sum(res.kind == js.FLUID)),
         T_end=T_end, t_end_s=t_end, steps=res.steps, wall_time_s=res.wall_time, compile_time_s=res.compile_time,
         run_time_s=res.wall_time - res.compile_time, steps_per_simulated_s=res.steps / t_end,
         particle_steps_per_s=res.steps * n / (res.wall_time - res.compile_time), status=res.status.message,
@@ -240,18 +246,23 @@ def main(argv=None):
         import subprocess
         import sys
 
-        dam2 = bench_dam_break_2d(25 if args.quick else 50)
-        print(f"dam break 2D dx=a/{round(1 / dam2['dx_over_a'])}: {dam2['particles']} particles to T = "
-              f"{dam2['T_end']}: {dam2['wall_time_s']:.1f} s ({dam2['compile_time_s']:.1f} s compiling), "
-              f"{dam2['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s, {dam2['steps_per_simulated_s']:.0f} "
-              f"steps per simulated second", flush=True)
+        # The defaults, and twice the acoustic Courant number with a 0.3 h skin (stable through
+        # the far-wall impact, same front at a/25: see README).
+        runs = []
+        for cfl, skin in ((None, None), (0.25, 0.3)):
+            dam2 = bench_dam_break_2d(25 if args.quick else 50, cfl=cfl, skin=skin)
+            runs.append(dam2)
+            print(f"dam break 2D dx=a/{round(1 / dam2['dx_over_a'])} (cfl {dam2['cfl']}, skin {dam2['skin']}): "
+                  f"{dam2['particles']} particles to T = {dam2['T_end']}: {dam2['wall_time_s']:.1f} s "
+                  f"({dam2['compile_time_s']:.1f} s compiling), {dam2['particle_steps_per_s'] / 1e6:.2f} M "
+                  f"particle-steps/s, {dam2['steps_per_simulated_s']:.0f} steps per simulated second", flush=True)
         proc = subprocess.run([sys.executable, __file__, "--dam-break-3d", "20" if args.quick else "45"],
                               capture_output=True, text=True, check=True)
         dam3 = json.loads(proc.stdout.strip().splitlines()[-1])
         print(f"dam break 3D dx=a/{round(1 / dam3['dx_over_a'])}: {dam3['particles']} particles, "
               f"{dam3['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s, peak memory "
               f"{dam3['peak_rss_bytes'] / 2**30:.2f} GiB", flush=True)
-        store("dam_break", [dam2, dam3])
+        store("dam_break", [*runs, dam3])
     print(f"wrote {args.out}")
 
 
