@@ -86,6 +86,12 @@ class Model:
         ``"free_slip"``: each wall particle takes the pressure extrapolated from its fluid
         neighbours (with the hydrostatic term), the density of that pressure, and for the
         viscous terms a ghost velocity (see `jaxsph.walls`).
+      wall_suction: keep the wall pressure as extrapolated, negative values included (Adami's
+        condition); False floors it at 0 (and the wall density at that of zero pressure), so walls push but never
+        pull. A near-zero or tensile free surface running along a wall then cannot be drawn
+        into it: a 3D dam break at a/12 with Wendland C2 lost a particle through a side wall
+        at T ≈ 1.9 with suction and ran clean to T = 2.5 without. Leave it on where a wall
+        must hold a tensile pressure (a lid-driven cavity's corners).
       density_diffusion: add the δ-SPH density diffusion of Molteni & Colagrossi (2009) to a
         continuity density, δ = ``Params.delta`` (with gravity, the hydrostatic part of the
         density difference is left out, after Fourtakas et al. 2019).
@@ -105,6 +111,7 @@ class Model:
     transport_velocity: bool = False
     particle_shifting: bool = False
     walls: str = "none"
+    wall_suction: bool = True
     density_diffusion: bool = False
     surface_tension: str = "none"
 
@@ -121,7 +128,7 @@ class Model:
         object.__setattr__(
             self, "surface_tension", _choice("surface_tension", self.surface_tension, SURFACE_TENSION_CHOICES)
         )
-        for flag in ("gravity", "transport_velocity", "particle_shifting", "density_diffusion"):
+        for flag in ("gravity", "transport_velocity", "particle_shifting", "density_diffusion", "wall_suction"):
             if not isinstance(getattr(self, flag), bool):
                 raise ConfigError(f"Model.{flag}: must be True or False, got {getattr(self, flag)!r}")
         for flag in ("transport_velocity", "particle_shifting"):

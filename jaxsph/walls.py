@@ -12,6 +12,8 @@ velocity, so a_w = 0 and a moving lid keeps its place). The fluid then sees p_w 
 pressure gradient and the continuity equation (with v_w) and ṽ_w in the viscous terms, so the
 pressure holds the fluid off the wall and the ghost velocity imposes the slip condition.
 A wall particle without fluid neighbours gets p_w = 0 and ṽ_w = v_w (it acts on nobody).
+With ``Model(wall_suction=False)`` p_w is floored at 0 (ρ_w then at the density of zero
+pressure): walls only push.
 """
 
 from __future__ import annotations
@@ -61,6 +63,8 @@ def wall_values(model, pairs, w, kind, rho, p, v, params) -> WallValues:
         rho_r = jnp.sum((w_f * gather(rho, pairs.idx))[:, None, :] * pairs.dx, axis=2)
         p_sum = p_sum + rho_r @ g
     p_w = p_sum * inv
+    if not model.wall_suction:
+        p_w = jnp.maximum(p_w, 0.0)
     # The density of a strongly negative wall pressure is floored at rho_min_ratio·ρ0
     # (below it the inverse Tait law has no real value).
     p_floor = eos_lib.pressure(model.eos, params.rho_min_ratio * params.rho0, params)

@@ -118,6 +118,8 @@ def test_bad_model_dim_and_flags():
         js.Model(dim=4)
     with pytest.raises(js.ConfigError, match="Model.gravity: must be True or False, got 1"):
         js.Model(gravity=1)
+    with pytest.raises(js.ConfigError, match="Model.wall_suction: must be True or False, got 'no'"):
+        js.Model(wall_suction="no")
     with pytest.raises(js.ConfigError, match="Model.particle_shifting: needs integrator='leapfrog'"):
         js.Model(particle_shifting=True, integrator="symplectic_euler")
     with pytest.raises(js.ConfigError, match="choose transport_velocity or particle_shifting"):

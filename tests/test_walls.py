@@ -135,6 +135,33 @@ def test_no_slip_ghost_velocity_mirrors_the_fluid():
         np.testing.assert_allclose(np.asarray(wv.v_viscous)[fluid], v[fluid])
 
 
+def test_wall_suction_off_floors_the_wall_pressure_at_zero():
+    """A tensile fluid gives Adami walls a negative pressure; wall_suction=False floors it at 0
+    (with the density of zero pressure) and leaves every other value as it was."""
+    scene = js.scenes.hydrostatic_tank(nx=12, dtype=np.float64)
+    s = scene.state
+    fluid = np.asarray(s.kind) == js.FLUID
+    y = np.asarray(s.x)[:, 1]
+    # Fluid under tension near the right half of the floor, compressed elsewhere.
+    p = np.where(fluid, np.where(np.asarray(s.x)[:, 0] > 0.5, -500.0, 2000.0 * (1.0 - y)), 0.0)
+    h = float(scene.params.h)
+    sp = make_space(scene.domain, 1.4 * h, np.float64)
+    nbrs = make_neighbor_fn(sp, h, 0.4 * h, 1.25).allocate(to_box(sp, jnp.asarray(s.x)))
+    pairs = pair_geometry(sp, jnp.asarray(s.x), nbrs.idx, h)
+    w = jnp.where(pairs.mask, get_kernel(scene.model.kernel, 2).w(pairs.r, h), 0.0)
+    args = (pairs, w, jnp.asarray(s.kind), jnp.asarray(s.rho), jnp.asarray(p), jnp.asarray(s.v), scene.params)
+    model = scene.model.replace(gravity=False)
+    suction = js.walls.wall_values(model, *args)
+    floored = js.walls.wall_values(model.replace(wall_suction=False), *args)
+    p_s, p_f = np.asarray(suction.p), np.asarray(floored.p)
+    assert np.any(p_s[~fluid] < -100.0) and np.any(p_s[~fluid] > 100.0)
+    np.testing.assert_array_equal(p_f, np.where(fluid, p_s, np.maximum(p_s, 0.0)))
+    clamped = ~fluid & (p_s < 0)
+    np.testing.assert_allclose(np.asarray(floored.rho)[clamped], float(scene.params.rho0), rtol=1e-12)
+    np.testing.assert_array_equal(np.asarray(floored.rho)[~clamped], np.asarray(suction.rho)[~clamped])
+    np.testing.assert_array_equal(np.asarray(floored.v_viscous), np.asarray(suction.v_viscous))
+
+
 def test_walls_stop_a_falling_column_and_none_lets_it_through():
     """With walls the dam-break fluid stays inside; with walls='none' it falls out of the box
     and the status reports an escape (not NaN, not silence)."""
