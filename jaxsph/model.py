@@ -87,11 +87,11 @@ class Model:
         neighbours (with the hydrostatic term), the density of that pressure, and for the
         viscous terms a ghost velocity (see `jaxsph.walls`).
       wall_suction: keep the wall pressure as extrapolated, negative values included (Adami's
-        condition); False floors it at 0 (and the wall density at that of zero pressure), so walls push but never
-        pull. A near-zero or tensile free surface running along a wall then cannot be drawn
-        into it: a 3D dam break at a/12 with Wendland C2 lost a particle through a side wall
-        at T ≈ 1.9 with suction and ran clean to T = 2.5 without. Leave it on where a wall
-        must hold a tensile pressure (a lid-driven cavity's corners).
+        condition); False floors it at 0 (and the wall density at that of zero pressure), so
+        walls push but never pull. A near-zero or tensile free surface running along a wall
+        then cannot be drawn into it: a 3D dam break at a/12 with Wendland C2 lost a particle
+        through a side wall at T ≈ 1.9 with suction and ran clean to T = 2.5 without. Leave it
+        on where a wall must hold a tensile pressure (a lid-driven cavity's corners).
       density_diffusion: add the δ-SPH density diffusion of Molteni & Colagrossi (2009) to a
         continuity density, δ = ``Params.delta`` (with gravity, the hydrostatic part of the
         density difference is left out, after Fourtakas et al. 2019).

@@ -26,7 +26,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxsph.model import FLUID
-from jaxsph.neighbors import gather
+from jaxsph.neighbors import gather, gather_vector
 
 __all__ = [
     "NORMAL_THRESHOLD",
@@ -92,16 +92,19 @@ def curvature(pairs, grad_w, normal, m, rho, kind, params):
     return about twice the curvature on a well-resolved outline, and a packing-dependent
     multiple of it otherwise (2.0/R on a lattice-cut drop, 1.4/R once it relaxes). The
     tangential form gives 1.04/R (spread 0.08/R) on relaxed drops at 15 and 30 particles per
-    radius. κ is 0 where the particle has no valid normal.
+    radius. κ is 0 where the particle has no valid normal, and everywhere in 1D (a line has
+    no tangent plane).
     """
     norm2 = jnp.sum(normal * normal, axis=-1)
+    dim = normal.shape[-1]
+    if dim == 1:
+        return jnp.zeros_like(norm2)
     valid = (kind == FLUID) & (norm2 > (NORMAL_THRESHOLD / params.h) ** 2)
     n_hat = jnp.where(valid[:, None], normal / jnp.sqrt(jnp.where(valid, norm2, 1.0))[:, None], 0.0)
     vol_b = jnp.where(gather(valid, pairs.idx), _fluid_volumes(pairs, m, rho, kind), 0.0)
-    n_b = jnp.swapaxes(n_hat[jnp.minimum(pairs.idx, n_hat.shape[0] - 1)], 1, 2)
+    n_b = gather_vector(n_hat, pairs.idx)
     tangential_grad = grad_w - n_hat[:, :, None] * jnp.sum(n_hat[:, :, None] * grad_w, axis=1)[:, None, :]
     div = jnp.sum(vol_b * jnp.sum((n_b - n_hat[:, :, None]) * tangential_grad, axis=1), axis=1)
-    dim = normal.shape[-1]
     # (P x)·(P ∇W) = x·P∇W since P is a symmetric projection.
     weight = -jnp.sum(vol_b * jnp.sum(pairs.dx * tangential_grad, axis=1), axis=1) / (dim - 1)
     ok = valid & (weight > 0)
@@ -112,10 +115,10 @@ def csf_curvature_acceleration(kappa, normal, rho, kind, params):
     """2σ κ n/ρ (Brackbill et al. 1992 with the single-phase delta; n = ∇c points into the
     fluid), fluid only, ``[n, d]``.
 
-    The surface delta of a free surface is 2|∇c|, not |∇c|: the particles sample only the
-    inner half of the colour's fall from 1 to 0, which ends half a support outside the
-    outermost particles, so Σ_a V_a |∇c_a| is half the interface area (0.49-0.50 of the
-    perimeter on lattice-cut and relaxed drops at 15 and 30 particles per radius).
+    The surface delta of a free surface is 2|∇c|, not |∇c|: c keeps falling to 0 over the
+    void beyond the outermost particles, where no particle samples its gradient, so
+    Σ_a V_a |∇c_a| is half the interface area (measured: 0.49-0.50 of the perimeter on
+    lattice-cut and relaxed drops at 15 and 30 particles per radius).
     """
     return jnp.where((kind == FLUID)[:, None], (2.0 * params.sigma * kappa / rho)[:, None] * normal, 0.0)
 
