@@ -9,14 +9,13 @@ effective σ is read off the Laplace pressure of a resting drop, σ_eff = R·p_i
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 
 import numpy as np
 
 import jaxsph as js
-from jaxsph.io import atomic_path
+from jaxsph.io import atomic_path, write_rows
 
 RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
@@ -68,11 +67,8 @@ def main():
         print(f"square drop nu={nu:g}: circularity max {circ.max():.3f}, lowest from t = 0.5 on {late.min():.3f}")
 
     path = os.path.join(RESULTS, "droplets.csv")
-    with atomic_path(path) as tmp:
-        with open(tmp, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["case", "model", "coefficient", "value_1", "value_2", "value_3"])
-            w.writerows(rows)
+    columns = ("case", "model", "coefficient", "value_1", "value_2", "value_3")
+    write_rows(path, [dict(zip(columns, row)) for row in rows])
     print(f"wrote {path} (resting: inner pressure, sigma_eff, status; oscillating: period, Rayleigh, "
           f"Rayleigh with sigma_eff; square: max circularity, lowest from t = 0.5 on, status)")
 

@@ -134,6 +134,8 @@ class Model:
         for flag in ("transport_velocity", "particle_shifting"):
             if getattr(self, flag) and self.integrator != "leapfrog":
                 raise ConfigError(f"Model.{flag}: needs integrator='leapfrog', got {self.integrator!r}")
+        if not self.wall_suction and self.walls == "none":
+            raise ConfigError("Model.wall_suction: False floors the wall pressure, but walls='none'")
         if self.density_diffusion and self.density == "summation":
             raise ConfigError("Model.density_diffusion: needs a continuity density, got density='summation'")
         if self.transport_velocity and self.particle_shifting:

@@ -121,4 +121,3 @@ def csf_curvature_acceleration(kappa, normal, rho, kind, params):
     lattice-cut and relaxed drops at 15 and 30 particles per radius).
     """
     return jnp.where((kind == FLUID)[:, None], (2.0 * params.sigma * kappa / rho)[:, None] * normal, 0.0)
-

@@ -120,6 +120,8 @@ def test_bad_model_dim_and_flags():
         js.Model(gravity=1)
     with pytest.raises(js.ConfigError, match="Model.wall_suction: must be True or False, got 'no'"):
         js.Model(wall_suction="no")
+    with pytest.raises(js.ConfigError, match="Model.wall_suction: False floors the wall pressure, but walls='none'"):
+        js.Model(wall_suction=False)
     with pytest.raises(js.ConfigError, match="Model.particle_shifting: needs integrator='leapfrog'"):
         js.Model(particle_shifting=True, integrator="symplectic_euler")
     with pytest.raises(js.ConfigError, match="choose transport_velocity or particle_shifting"):
