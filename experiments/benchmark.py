@@ -40,7 +40,7 @@ import numpy as np
 
 import jaxsph as js
 from jaxsph.io import atomic_path
-from jaxsph.neighbors import allocate, make_neighbor_fn, make_space, to_box
+from jaxsph.neighbors import to_box
 
 SEED_MODEL = js.Model(kernel="cubic_spline", density="summation", eos="linear", viscosity="morris")
 RESULTS = os.path.join(os.path.dirname(__file__), "results")
@@ -59,13 +59,10 @@ def _neighbor_update_time(scene, n_steps):
     then updated along them alone (the skin check every step, a cell-list rebuild whenever a
     particle has moved half the skin), as the time loop does.
     """
-    dtype = np.asarray(scene.state.x).dtype
     traj = js.rollout(scene, n_steps=n_steps, save_every=1)
-    h = float(scene.params.h)
-    cfg = js.NeighborConfig()  # the configuration simulate uses
-    sp = make_space(scene.domain, h * (1 + cfg.skin), dtype)
-    nfn = make_neighbor_fn(sp, h, cfg.skin * h, cfg.capacity_multiplier)
-    nbrs = allocate(nfn, sp, jnp.asarray(scene.state.x))
+    sim = js.make_simulation(scene)  # the configuration simulate uses
+    sp = sim.space
+    nbrs = sim.allocate(jnp.asarray(scene.state.x))
 
     @js.compiler.jit
     def updates(nb, xs):

@@ -11,24 +11,18 @@ from jaxsph import (
     probes,
     scenes,
     surface_tension,
+    terms,
     timestep,
     viz,
     walls,
 )
 from jaxsph.errors import ConfigError, SimulationError
 from jaxsph.model import FLUID, PAD, WALL, Domain, Model, Params, State
-from jaxsph.run import (
-    Frames,
-    NeighborConfig,
-    Result,
-    Trajectory,
-    rollout,
-    simulate,
-    validate,
-)
+from jaxsph.neighbors import NeighborConfig
+from jaxsph.results import Frames, Result, SweepResult, Trajectory
+from jaxsph.run import make_simulation, rollout, simulate, sweep, validate
 from jaxsph.scene import Scene
 from jaxsph.status import Status, StatusFlag
-from jaxsph.sweep import SweepResult, sweep
 
 __version__ = "0.1.0"
 

@@ -2,11 +2,9 @@
 
 On the CPU backend, jaxlib 0.10 hands reductions and elementwise fusions to the YNNPACK
 library by default. SPH sums over neighbour rows of 20–400 slots, where those library
-fusions ran slower than XLA's own loops: a 2D dam-break step (6,818 particles, 55 slots)
-took 9.0 ms with them and 4.9 ms without, and a jax-md neighbour rebuild 17 ms against 12 ms
-(2-core CPU, float32; see docs/architecture.md, Compilation). `jit` compiles with them off
-on the CPU backend and leaves other backends alone. `simulate`, `sweep` and the experiments
-compile through it; wrap a `rollout` in ``jaxsph.compiler.jit`` (rather than ``jax.jit``) to
+fusions run slower than XLA's own loops (measured in docs/architecture.md, Compilation).
+`jit` compiles with them off on the CPU backend and leaves other backends alone.
+`simulate`, `sweep` and the experiments compile through it; wrap a `rollout` in ``jaxsph.compiler.jit`` (rather than ``jax.jit``) to
 get the same code.
 
 `CPU_COMPILER_OPTIONS` is the option set; clear it (before the first run) to compile with

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxsph.model import FLUID
+from jaxsph.kinds import FLUID
 from jaxsph.neighbors import gather, gather_vector, own, pair_difference, pair_sum
 
 __all__ = [

@@ -27,13 +27,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph.model import FLUID, PAD
+from jaxsph.kinds import FLUID, PAD
 from jaxsph.neighbors import to_box
 from jaxsph.rhs import make_rhs
 from jaxsph.status import FAILURE_MASK, StatusFlag
+from jaxsph.terms import model_terms
 from jaxsph.timestep import stable_dt
 
-__all__ = ["Carry", "blank_carry", "initial_carry", "make_step", "update_neighbors"]
+__all__ = ["Carry", "blank_carry", "first_carry", "make_step", "update_neighbors"]
 
 
 @jax.tree_util.register_dataclass
@@ -63,38 +64,34 @@ def _derivatives(rhs, update, state, x, v, rho, nbrs, params, rho_dt=0.0, v_tran
     return der, nbrs
 
 
-def initial_carry(model, sp, state, nbrs, params, rows=None) -> Carry:
-    """Evaluate the right-hand side at t = 0 and pack the loop carry."""
-    rhs = make_rhs(model, sp, rows)
-    der, nbrs = _derivatives(rhs, update_neighbors(sp), state, state.x, state.v, state.rho, nbrs, params)
-    state = state.replace(rho=der.rho)
-    zero_i = jnp.zeros((), jnp.int32)
-    return Carry(
-        state=state, acc=der.acc, shift=der.shift, nbrs=nbrs, t=jnp.zeros((), state.x.dtype),
-        step=zero_i, status=zero_i, fail_step=zero_i - 1, fail_particle=zero_i - 1,
-    )
-
-
 def blank_carry(model, state, nbrs) -> Carry:
-    """A carry at t = 0 with zero cached derivatives, made on the host (nothing is compiled).
-
-    A step of dt = 0 from it evaluates the right-hand side at the initial state and gives the
-    carry of `initial_carry` (one step counted, and the status of the initial state checked):
-    `simulate` takes that step with its compiled loop instead of compiling `initial_carry` as
-    a second program.
-    """
+    """A carry at t = 0 with zero cached derivatives (host arrays, or tracers if ``state`` is
+    traced); `first_carry` turns it into the carry a run starts from."""
     dtype = state.x.dtype
 
     def zeros(shape, of=dtype):
-        return jax.device_put(np.zeros(shape, of))
+        return jnp.asarray(np.zeros(shape, of))
 
-    shift = zeros(state.x.shape) if model.transport_velocity or model.particle_shifting else None
+    shift = zeros(state.x.shape) if model.shifting is not None else None
     return Carry(
         state=state, acc=zeros(state.x.shape), shift=shift, nbrs=nbrs, t=zeros(()),
         step=zeros((), np.int32), status=zeros((), np.int32),
-        fail_step=jax.device_put(np.full((), -1, np.int32)),
-        fail_particle=jax.device_put(np.full((), -1, np.int32)),
+        fail_step=jnp.asarray(np.full((), -1, np.int32)),
+        fail_particle=jnp.asarray(np.full((), -1, np.int32)),
     )
+
+
+def first_carry(advance, blank: Carry, params, zero_dt) -> Carry:
+    """The carry a run starts from: one step of dt = 0 from a `blank_carry`, step count 0.
+
+    The drift and the kicks vanish, so the step evaluates the right-hand side at the initial
+    state (density, accelerations, shift) and checks that state's status. ``advance(carry,
+    params, dt)`` is the model's step, or a compiled loop that takes one step: `simulate`
+    and `sweep` pass their compiled chunk, so no second program is compiled, and `rollout`
+    passes the step itself, so gradients flow through the start.
+    """
+    carry = advance(blank, params, zero_dt)
+    return dataclasses.replace(carry, step=jnp.zeros_like(carry.step))
 
 
 def _check(model, sp, state, der, nbrs, params, dt):
@@ -141,18 +138,14 @@ def make_step(model, sp, neighbor_update=None, rows=None):
     """
     rhs = make_rhs(model, sp, rows)
     update = neighbor_update or update_neighbors(sp)
+    shifting = model_terms(model).shifting
 
     def advance(carry, params, dt):
         s = carry.state
         moving = (s.kind == FLUID)[:, None]
         if model.integrator == "leapfrog":
             v_half = s.v + 0.5 * dt * carry.acc
-            v_move = None
-            if model.transport_velocity:
-                v_move = v_half + 0.5 * dt * carry.shift
-            elif model.particle_shifting:
-                speed = jnp.sqrt(jnp.sum(v_half * v_half, axis=-1, keepdims=True))
-                v_move = v_half - params.shift_coefficient * 0.5 * params.h * speed * carry.shift
+            v_move = None if shifting is None else shifting.drift(v_half, carry.shift, params, dt)
             drift = v_half if v_move is None else v_move
             x_new = sp.wrap(jnp.where(moving, s.x + dt * drift, s.x))
             der, nbrs = _derivatives(rhs, update, s, x_new, v_half, s.rho, carry.nbrs, params, dt, v_move)

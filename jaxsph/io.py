@@ -20,6 +20,10 @@ import tempfile
 
 import numpy as np
 
+from jaxsph.model import Model, Params, State
+from jaxsph.results import Frames, Result
+from jaxsph.status import Status
+
 __all__ = [
     "TrajectoryWriter",
     "atomic_path",
@@ -82,8 +86,6 @@ def model_to_json(model) -> str:
 
 def model_from_json(text):
     """The `Model` back from `model_to_json`."""
-    from jaxsph.model import Model
-
     return Model(**json.loads(text))
 
 
@@ -93,8 +95,6 @@ def _write_params(group, params):
 
 
 def _read_params(group):
-    from jaxsph.model import Params
-
     values = {}
     for name in group:
         value = group[name][()]
@@ -193,10 +193,6 @@ def _model_of(result):
 
 def load_result(path):
     """Read an HDF5 trajectory back as a `Result` (``scene`` is None; ``state`` the last frame)."""
-    from jaxsph.model import State
-    from jaxsph.run import Frames, Result
-    from jaxsph.status import Status
-
     h5py = _h5py()
     with h5py.File(os.fspath(path), "r") as f:
         frames = Frames(t=f["t"][()], x=f["x"][()], v=f["v"][()], rho=f["rho"][()], p=f["p"][()])

@@ -16,18 +16,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsph import terms
 from jaxsph.errors import ConfigError
+from jaxsph.kinds import FLUID, PAD, WALL, kind_block
 
 __all__ = [
-    "DENSITY_METHODS",
     "EOS_CHOICES",
     "FLUID",
     "INTEGRATORS",
+    "KERNEL_CHOICES",
     "PAD",
-    "SURFACE_TENSION_CHOICES",
-    "VISCOSITY_CHOICES",
     "WALL",
-    "WALL_CHOICES",
     "Domain",
     "Model",
     "Params",
@@ -35,40 +34,16 @@ __all__ = [
     "kind_block",
 ]
 
-# Particle kinds. PAD particles pad arrays to a fixed size: no mass, no forces, never move.
-FLUID = 0
-WALL = 1
-PAD = 2
-
-
-def kind_block(kind, value) -> tuple[int, int] | None:
-    """``(start, stop)`` if the particles of kind ``value`` fill one block of rows, else None.
-
-    ``kind`` must be concrete (a host or device array, not a tracer); a traced one, no such
-    particle, or particles in several blocks give None.
-    """
-    try:
-        kind = np.asarray(kind)
-    except (TypeError, jax.errors.TracerArrayConversionError):
-        return None
-    rows = np.flatnonzero(kind == value)
-    if len(rows) == 0 or rows[-1] - rows[0] + 1 != len(rows):
-        return None
-    return int(rows[0]), int(rows[-1]) + 1
-
-DENSITY_METHODS = ("summation", "continuity", "continuity_divergence")
 EOS_CHOICES = ("ideal_gas", "linear", "tait")
-VISCOSITY_CHOICES = ("none", "monaghan", "simplified", "laplacian", "morris")
 INTEGRATORS = ("leapfrog", "symplectic_euler")
-WALL_CHOICES = ("none", "no_slip", "free_slip")
-SURFACE_TENSION_CHOICES = ("none", "csf", "csf_laplacian", "cohesion")
 KERNEL_CHOICES = ("cubic_spline", "wendland_c2", "quintic_spline")
 
 
-def _choice(name: str, value: Any, valid: tuple[str, ...]) -> str:
+def _choice(name: str, value: Any, valid) -> str:
     if isinstance(value, enum.Enum):
         value = value.value
-    if value not in valid:
+    valid = tuple(valid)
+    if not isinstance(value, str) or value not in valid:
         raise ConfigError(f"Model.{name}: unknown option {value!r}; valid options are {list(valid)}")
     return value
 
@@ -106,9 +81,8 @@ class Model:
       wall_suction: keep the wall pressure as extrapolated, negative values included (Adami's
         condition); False floors it at 0 (and the wall density at that of zero pressure), so
         walls push but never pull. A near-zero or tensile free surface running along a wall
-        then cannot be drawn into it: a 3D dam break at a/12 with Wendland C2 lost a particle
-        through a side wall at T ≈ 1.9 with suction and ran clean to T = 2.5 without. Leave it
-        on where a wall must hold a tensile pressure (a lid-driven cavity's corners).
+        then cannot be drawn into it. Leave it on where a wall must hold a tensile pressure
+        (a lid-driven cavity's corners).
       density_diffusion: add the δ-SPH density diffusion of Molteni & Colagrossi (2009) to a
         continuity density, δ = ``Params.delta`` (with gravity, the hydrostatic part of the
         density difference is left out, after Fourtakas et al. 2019).
@@ -137,13 +111,13 @@ class Model:
         if self.dim not in (1, 2, 3) or isinstance(self.dim, bool):
             raise ConfigError(f"Model.dim: must be 1, 2 or 3, got {self.dim!r}")
         object.__setattr__(self, "kernel", _choice("kernel", self.kernel, KERNEL_CHOICES))
-        object.__setattr__(self, "density", _choice("density", self.density, DENSITY_METHODS))
+        object.__setattr__(self, "density", _choice("density", self.density, terms.DENSITY))
         object.__setattr__(self, "eos", _choice("eos", self.eos, EOS_CHOICES))
-        object.__setattr__(self, "viscosity", _choice("viscosity", self.viscosity, VISCOSITY_CHOICES))
+        object.__setattr__(self, "viscosity", _choice("viscosity", self.viscosity, terms.VISCOSITY))
         object.__setattr__(self, "integrator", _choice("integrator", self.integrator, INTEGRATORS))
-        object.__setattr__(self, "walls", _choice("walls", self.walls, WALL_CHOICES))
+        object.__setattr__(self, "walls", _choice("walls", self.walls, terms.WALLS))
         object.__setattr__(
-            self, "surface_tension", _choice("surface_tension", self.surface_tension, SURFACE_TENSION_CHOICES)
+            self, "surface_tension", _choice("surface_tension", self.surface_tension, terms.SURFACE_TENSION)
         )
         for flag in ("gravity", "transport_velocity", "particle_shifting", "density_diffusion", "wall_suction"):
             if not isinstance(getattr(self, flag), bool):
@@ -161,6 +135,13 @@ class Model:
     def replace(self, **changes) -> Model:
         """A copy with the named fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
+
+    @property
+    def shifting(self) -> str | None:
+        """The name of the drift correction that is on (a key of `terms.SHIFTING`), or None."""
+        if self.transport_velocity:
+            return "transport_velocity"
+        return "particle_shifting" if self.particle_shifting else None
 
     @property
     def integrates_density(self) -> bool:

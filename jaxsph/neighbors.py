@@ -22,9 +22,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import partition, space
 
-from jaxsph.model import Domain
-
 __all__ = [
+    "NeighborConfig",
+    "NeighborFn",
     "Pairs",
     "Space",
     "allocate",
@@ -55,7 +55,7 @@ class Space:
     displacement: object
     origin: tuple[float, ...]
     box: tuple[float, ...]
-    domain: Domain
+    domain: object  # the `model.Domain` (the neighbour floor does not import the model)
     pad: float
     dtype: str = "float32"
 
@@ -82,17 +82,18 @@ class Space:
         return jnp.where(periodic, wrapped, x)
 
 
-def make_space(domain: Domain, cutoff: float, dtype=np.float32) -> Space:
+def make_space(domain, cutoff: float, dtype=np.float32) -> Space:
     """The `Space` of ``domain`` for interactions up to ``cutoff`` (support radius plus skin).
 
     ``dtype`` is the working dtype of the positions: the periodic box is stored in it, so that
-    float32 displacements stay float32.
+    float32 displacements stay float32. Cached (64 spaces): a space is part of the key of the
+    compiled programs, so the same domain must give the same space.
     """
     return _make_space(domain, float(cutoff), np.dtype(dtype).name)
 
 
 @functools.lru_cache(maxsize=64)
-def _make_space(domain: Domain, cutoff: float, dtype: str) -> Space:
+def _make_space(domain, cutoff: float, dtype: str) -> Space:
     lower = np.asarray(domain.lower)
     box = domain.box.copy()
     pad = float(cutoff)
@@ -106,39 +107,70 @@ def _make_space(domain: Domain, cutoff: float, dtype: str) -> Space:
     return Space(displacement, tuple(origin.tolist()), tuple(box.tolist()), domain, pad, dtype)
 
 
-@functools.lru_cache(maxsize=64)
-def make_neighbor_fn(sp: Space, r_cutoff: float, skin: float, capacity_multiplier: float):
-    """jax-md neighbour-list functions for pairs closer than ``r_cutoff + skin``.
+@dataclasses.dataclass(frozen=True)
+class NeighborConfig:
+    """Neighbour-list settings (static).
 
-    Cached, so that repeated runs with the same geometry reuse the same (hashable) functions
-    and the compiled time loop is not rebuilt.
+    Attributes:
+      skin: skin as a fraction of h; pairs closer than (1 + skin)·h are listed and the list is
+        rebuilt once a particle has moved skin·h/2. A larger skin means fewer rebuilds but
+        more pairs per step (``experiments/benchmark.py`` measures the trade-off).
+      capacity_multiplier: head-room of the list over the occupancy found at allocation.
     """
-    return partition.neighbor_list(
+
+    skin: float = 0.4
+    capacity_multiplier: float = 1.25
+
+
+class NeighborFn:
+    """jax-md's dense neighbour-list functions for one `Space` and cut-off.
+
+    jax-md makes new cell-list functions at every allocation. They are static fields of the
+    list, so a list with fresh ones would recompile the time loop; the lists this object
+    allocates share one set per cell size (held here, one entry per cell size it has seen),
+    so runs with new `Params` reuse the compiled program.
+
+    Positions are in the neighbour box's frame (`to_box`), as jax-md expects.
+    """
+
+    def __init__(self, fns):
+        self._fns = fns
+        self._cell_list_fns: dict = {}
+
+    def allocate(self, x_box, extra_capacity: int = 0):
+        """A new list for positions ``x_box`` (on the host; not under `jit`)."""
+        nbrs = self._fns.allocate(x_box, extra_capacity=extra_capacity)
+        if nbrs.cell_list_fn is None:
+            return nbrs
+        key = tuple(np.atleast_1d(np.asarray(nbrs.cell_size)).tolist())
+        shared = self._cell_list_fns.setdefault(key, nbrs.cell_list_fn)
+        return dataclasses.replace(nbrs, cell_list_fn=shared)
+
+    def update(self, x_box, nbrs):
+        """jax-md's update: the skin check and, where needed, a rebuild (traceable)."""
+        return self._fns.update(x_box, nbrs)
+
+
+@functools.lru_cache(maxsize=64)
+def make_neighbor_fn(sp: Space, r_cutoff: float, skin: float, capacity_multiplier: float) -> NeighborFn:
+    """The `NeighborFn` for pairs closer than ``r_cutoff + skin`` in ``sp``.
+
+    Cached (64 geometries), so that repeated runs with the same geometry reuse the same
+    functions and the compiled time loop is not rebuilt.
+    """
+    return NeighborFn(partition.neighbor_list(
         sp.displacement,
         jnp.asarray(sp.box),
         r_cutoff=r_cutoff,
         dr_threshold=skin,
         capacity_multiplier=capacity_multiplier,
         format=partition.NeighborListFormat.Dense,
-    )
+    ))
 
 
-_CELL_LIST_FNS: dict = {}
-
-
-def allocate(nfn, sp: Space, x, extra_capacity: int = 0):
-    """Allocate a neighbour list for positions ``x`` on the host.
-
-    jax-md builds new cell-list functions at every allocation; they are static fields of the
-    list, so a fresh list would recompile the time loop. Lists with the same neighbour
-    function and cell size share one set here, and runs with new `Params` reuse the program.
-    """
-    nbrs = nfn.allocate(to_box(sp, x), extra_capacity=extra_capacity)
-    if nbrs.cell_list_fn is None:
-        return nbrs
-    key = (nfn, tuple(np.atleast_1d(np.asarray(nbrs.cell_size)).tolist()))
-    shared = _CELL_LIST_FNS.setdefault(key, nbrs.cell_list_fn)
-    return dataclasses.replace(nbrs, cell_list_fn=shared)
+def allocate(nfn: NeighborFn, sp: Space, x, extra_capacity: int = 0):
+    """Allocate a neighbour list for positions ``x`` (user coordinates) on the host."""
+    return nfn.allocate(to_box(sp, x), extra_capacity=extra_capacity)
 
 
 def to_box(sp: Space, x):

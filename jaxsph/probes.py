@@ -10,7 +10,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxsph.interpolate import interpolate
-from jaxsph.model import FLUID
+from jaxsph.kinds import FLUID
 
 __all__ = ["column_height", "front_position", "wall_pressure"]
 

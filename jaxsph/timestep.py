@@ -3,11 +3,12 @@
 With h the kernel's **support radius** (not the smoothing length; h = 2·dx by default):
 
 - acoustic (CFL):  dt <= C h/(c_max + |v|max),  C = ``Params.cfl`` (0.125)
-- viscous:         dt <= C_ν h²/ν,              C_ν = ``Params.cfl_viscous`` (0.03125, Morris'
-  0.125 h_s²/ν with the smoothing length h_s = h/2), when the
-  model has a physical viscosity (``morris`` or ``laplacian``)
 - body force:      dt <= C_f sqrt(h/|a|max),     C_f = ``Params.cfl_force`` (0.25)
-- capillary:       dt <= 0.25 sqrt(ρ0 h³/(2πσ)),  when the model has CSF surface tension
+- the limits of the model's terms (their ``dt_limit``, `jaxsph.terms`):
+  viscous          dt <= C_ν h²/ν,              C_ν = ``Params.cfl_viscous`` (0.03125, Morris'
+  0.125 h_s²/ν with the smoothing length h_s = h/2), for a physical viscosity
+  (``morris``, ``laplacian``);
+  capillary        dt <= 0.25 sqrt(ρ0 h³/(2πσ)), for CSF surface tension
 
 (Monaghan 1992; Morris, Fox & Zhu 1997.) Maxima run over fluid particles. A run flags
 `StatusFlag.TIMESTEP` when its dt exceeds ``Params.dt_tolerance`` (default ``DT_TOLERANCE``)
@@ -20,8 +21,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxsph import eos as eos_lib
-from jaxsph.model import FLUID
-from jaxsph.surface_tension import capillary_dt
+from jaxsph.kinds import FLUID
+from jaxsph.terms import model_terms
 
 __all__ = ["DT_TOLERANCE", "stable_dt"]
 
@@ -29,7 +30,7 @@ DT_TOLERANCE = 1.5
 
 
 def stable_dt(model, params, rho, v, acc, kind):
-    """The largest dt the acoustic, viscous and body-force limits allow (a scalar).
+    """The largest dt the acoustic and body-force limits and the terms' own limits allow (a scalar).
 
     Args:
       model: the `Model`.
@@ -45,9 +46,9 @@ def stable_dt(model, params, rho, v, acc, kind):
     h = params.h
     tiny = jnp.finfo(rho.dtype).tiny
     dt = params.cfl * h / jnp.maximum(c_max + v_max, tiny)
-    if model.viscosity in ("morris", "laplacian"):
-        dt = jnp.minimum(dt, params.cfl_viscous * h * h / jnp.maximum(params.nu, tiny))
     dt = jnp.minimum(dt, params.cfl_force * jnp.sqrt(h / jnp.maximum(a_max, tiny)))
-    if model.surface_tension in ("csf", "csf_laplacian"):
-        dt = jnp.minimum(dt, capillary_dt(rho, params))
+    for term in model_terms(model).present():
+        own = term.dt_limit(params, rho)
+        if own is not None:
+            dt = jnp.minimum(dt, own)
     return dt

@@ -17,7 +17,7 @@ import numpy as np
 from jaxsph.interpolate import interpolate
 from jaxsph.io import atomic_path
 from jaxsph.kernels import get_kernel
-from jaxsph.model import FLUID
+from jaxsph.kinds import FLUID
 
 __all__ = [
     "FIELDS",

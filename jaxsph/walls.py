@@ -24,10 +24,10 @@ import jax
 import jax.numpy as jnp
 
 from jaxsph import eos as eos_lib
-from jaxsph.model import FLUID, WALL
+from jaxsph.kinds import FLUID, WALL
 from jaxsph.neighbors import gather, gather_vector, own, row_block
 
-__all__ = ["WallValues", "wall_values"]
+__all__ = ["WallValues", "free_slip_velocity", "no_slip_velocity", "wall_values"]
 
 
 @jax.tree_util.register_dataclass
@@ -43,21 +43,33 @@ class WallValues:
     v_viscous: jax.Array
 
 
-def wall_values(model, pairs, w, kind, rho, p, v, params, rows=None) -> WallValues:
+def no_slip_velocity(v_wall, v_fluid):
+    """Ghost velocity of a no-slip wall: 2 v_w − ṽ_f (the fluid's velocity mirrored)."""
+    return 2.0 * v_wall - v_fluid
+
+
+def free_slip_velocity(v_wall, v_fluid):
+    """Ghost velocity of a free-slip wall: the fluid's own ṽ_f (no shear at the wall)."""
+    return v_fluid
+
+
+def wall_values(model, pairs, w, kind, rho, p, v, params, rows=None, *, ghost_velocity) -> WallValues:
     """Adami's wall pressure, density and ghost velocity (see the module docstring).
 
     Args:
-      model: the `Model` (``walls``, ``eos``, ``gravity``).
+      model: the `Model` (``eos``, ``gravity``, ``wall_suction``).
       pairs: neighbour `Pairs`; w: kernel values W_ab ``[n, k]``, zero where masked.
       kind: particle kinds ``[n]``; rho, p: fluid densities and pressures ``[n]``;
       v: velocities ``[n, d]`` (prescribed for walls); params: `Params`.
       rows: optional static ``(start, stop)`` holding every wall particle (the wall block of
         `rhs.row_blocks`): only those rows are evaluated, the others keep their values.
+      ghost_velocity: ``(v_wall, v_fluid) -> ṽ_w`` of the wall condition (`no_slip_velocity`,
+        `free_slip_velocity`; `jaxsph.terms.WALLS` maps ``Model.walls`` to one).
     """
     if rows is None:
-        return _wall_block(model, pairs, w, kind, rho, p, v, params)
+        return _wall_block(model, pairs, w, kind, rho, p, v, params, ghost_velocity)
     start, stop = rows
-    part = _wall_block(model, row_block(pairs, start, stop), w[start:stop], kind, rho, p, v, params)
+    part = _wall_block(model, row_block(pairs, start, stop), w[start:stop], kind, rho, p, v, params, ghost_velocity)
     return WallValues(
         rho=jax.lax.dynamic_update_slice(rho, part.rho, (start,)),
         p=jax.lax.dynamic_update_slice(p, part.p, (start,)),
@@ -65,7 +77,7 @@ def wall_values(model, pairs, w, kind, rho, p, v, params, rows=None) -> WallValu
     )
 
 
-def _wall_block(model, pairs, w, kind, rho, p, v, params) -> WallValues:
+def _wall_block(model, pairs, w, kind, rho, p, v, params, ghost_velocity) -> WallValues:
     """`wall_values` for the rows of ``pairs`` (all rows, or a block cut by `row_block`)."""
     kind_rows, rho_rows, p_rows, v_rows = (own(a, pairs) for a in (kind, rho, p, v))
     wall = kind_rows == WALL
@@ -86,7 +98,7 @@ def _wall_block(model, pairs, w, kind, rho, p, v, params) -> WallValues:
     p_floor = eos_lib.pressure(model.eos, params.rho_min_ratio * params.rho0, params)
     rho_w = eos_lib.density_from_pressure(model.eos, jnp.maximum(p_w, p_floor), params)
     v_f = jnp.sum(w_f[:, None, :] * gather_vector(v, pairs.idx), axis=2) * inv[:, None]
-    v_ghost = 2.0 * v_rows - v_f if model.walls == "no_slip" else v_f
+    v_ghost = ghost_velocity(v_rows, v_f)
     v_ghost = jnp.where(has_fluid[:, None], v_ghost, v_rows)
     return WallValues(
         rho=jnp.where(wall, jnp.where(has_fluid, rho_w, params.rho0), rho_rows),

@@ -1,5 +1,7 @@
 """`jaxsph.compiler.jit`: jaxsph's compiler options on the CPU backend, their fallback and their results."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,8 +9,6 @@ import pytest
 
 import jaxsph as js
 from jaxsph import compiler
-from jaxsph.neighbors import allocate, make_neighbor_fn, make_space
-from jaxsph.rhs import make_rhs
 
 
 def _row_sum_program(jit, **kwargs):
@@ -46,11 +46,10 @@ def test_an_option_this_jaxlib_does_not_know_is_dropped(monkeypatch):
 
 def test_dam_break_right_hand_side_is_the_same_with_and_without_the_options():
     scene = js.scenes.dam_break(dx=1 / 10, dtype=np.float32)
-    h = float(scene.params.h)
-    sp = make_space(scene.domain, 1.4 * h, np.float32)
-    nbrs = allocate(make_neighbor_fn(sp, h, 0.4 * h, 1.25), sp, jnp.asarray(scene.state.x))
-    s = jax.tree_util.tree_map(jnp.asarray, scene.state)
-    rhs = make_rhs(scene.model, sp)
+    sim = js.make_simulation(scene)
+    s, _ = sim.prepare(scene.state, scene.params)
+    nbrs = sim.allocate(s.x)
+    rhs = dataclasses.replace(sim, rows=None).rhs
 
     def acc(x):
         der = rhs(x, s.v + 0.1, s.rho, s.m, s.kind, nbrs.idx, scene.params.astype(np.float32), 1e-4)

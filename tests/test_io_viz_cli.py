@@ -132,9 +132,11 @@ def test_checkpoint_of_another_run_is_refused(tgv_small, tmp_path):
 
 
 def test_progress_bar_reports_steps_per_second(tgv_small, capsys):
-    js.simulate(tgv_small, t_end=0.01, n_frames=3, progress=True)
+    res = js.simulate(tgv_small, t_end=0.01, n_frames=3, progress=True)
     err = capsys.readouterr().err
-    assert "taylor_green" in err and "steps_per_s" in err
+    assert "taylor_green" in err and "steps/s" in err
+    # Simulated time with a few significant digits, and the step count of the run.
+    assert "t = 0.01/0.01 s" in err and f"{res.steps} steps" in err
 
 
 def test_render_png_mp4_and_gif(short_run, tmp_path):

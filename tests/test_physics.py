@@ -9,8 +9,10 @@ import pytest
 
 import jaxsph as js
 from jaxsph.neighbors import make_neighbor_fn, make_space, pair_geometry, to_box
-from jaxsph.rhs import make_rhs
-from jaxsph.scenes._lattice import lattice
+from jaxsph.scenes import lattice
+
+# The neighbour settings of the tests that evaluate a scene's right-hand side.
+NEIGHBORS = js.NeighborConfig(skin=0.25, capacity_multiplier=1.5)
 
 
 def _periodic_lattice(nx, h_over_dx, kernel, jitter=0.0, seed=0):
@@ -101,14 +103,12 @@ def test_laminar_viscosity_approximates_nu_laplacian(viscosity):
     # On the Taylor–Green field ∇²v = −8π² v.
     sc = js.scenes.taylor_green(nx=50, reynolds=100.0, dtype=np.float64,
                                 model=js.Model(kernel="wendland_c2", viscosity=viscosity))
-    s = sc.state
-    sp = make_space(sc.domain, 1.25 * sc.params.h, np.float64)
-    nbrs = make_neighbor_fn(sp, sc.params.h, 0.25 * sc.params.h, 1.5).allocate(to_box(sp, jnp.asarray(s.x)))
-    params = sc.params.astype(np.float64)
-    args = (jnp.asarray(s.x), jnp.asarray(s.v), jnp.asarray(s.rho), jnp.asarray(s.m), jnp.asarray(s.kind),
-            nbrs.idx, params)
-    with_visc = make_rhs(sc.model, sp)(*args).acc
-    without = make_rhs(sc.model.replace(viscosity="none"), sp)(*args).acc
+    s, params = sc.state, sc.params
+    sim = js.make_simulation(sc, NEIGHBORS)
+    bare = js.make_simulation(sc.replace(model=sc.model.replace(viscosity="none")), NEIGHBORS)
+    nbrs = sim.allocate(jnp.asarray(s.x))
+    with_visc = sim.derivatives(s, params, nbrs).acc
+    without = bare.derivatives(s, params, nbrs).acc
     exact = -8 * math.pi**2 * params.nu * np.asarray(s.v)
     err = np.linalg.norm(np.asarray(with_visc - without) - exact) / np.linalg.norm(exact)
     assert err < 0.08
@@ -126,11 +126,8 @@ def test_pairwise_forces_conserve_momentum(viscosity, density):
     sc = js.scenes.taylor_green(nx=12, reynolds=100.0, model=model, h_over_dx=2.5, dtype=np.float64)
     rng = np.random.default_rng(2)
     x = (np.asarray(sc.state.x) + rng.uniform(-0.2, 0.2, sc.state.x.shape) / 12) % 1.0
-    params = sc.params.replace(alpha=0.5, beta=0.5, nu=0.05).astype(np.float64)
-    sp = make_space(sc.domain, 1.25 * float(params.h), np.float64)
-    nbrs = make_neighbor_fn(sp, float(params.h), 0.25 * float(params.h), 1.5).allocate(to_box(sp, jnp.asarray(x)))
-    d = make_rhs(model, sp)(jnp.asarray(x), jnp.asarray(sc.state.v), jnp.asarray(sc.state.rho),
-                            jnp.asarray(sc.state.m), jnp.asarray(sc.state.kind), nbrs.idx, params)
+    params = sc.params.replace(alpha=0.5, beta=0.5, nu=0.05)
+    d = js.make_simulation(sc, NEIGHBORS).derivatives(sc.state.replace(x=x), params)
     m = np.asarray(sc.state.m)
     total = np.sum(m[:, None] * np.asarray(d.acc), axis=0)
     scale = np.sum(m[:, None] * np.abs(np.asarray(d.acc)), axis=0)
@@ -163,18 +160,15 @@ def test_strict_promotion(dtype):
     (float64 runs with standard promotion: jax-md's periodic displacement multiplies by a
     float32 constant.)
     """
-    from jaxsph.integrators import initial_carry, make_step
-
     model = js.Model(kernel="wendland_c2", viscosity="monaghan", particle_shifting=True)
     sc = js.scenes.taylor_green(nx=10, reynolds=100.0, model=model, h_over_dx=3.0, dtype=dtype)
-    params = sc.params.replace(alpha=0.1, beta=0.1).astype(dtype)
-    sp = make_space(sc.domain, 1.25 * float(params.h), dtype)
-    state = jax.tree_util.tree_map(jnp.asarray, sc.state)
-    nbrs = make_neighbor_fn(sp, float(params.h), 0.25 * float(params.h), 1.5).allocate(to_box(sp, state.x))
+    sim = js.make_simulation(sc, NEIGHBORS)
+    state, params = sim.prepare(sc.state, sc.params.replace(alpha=0.1, beta=0.1))
+    nbrs = sim.allocate(state.x)
     promotion = "strict" if dtype == np.float32 else "standard"
     with jax.numpy_rank_promotion("raise"), jax.numpy_dtype_promotion(promotion):
-        d = make_rhs(model, sp)(state.x, state.v, state.rho, state.m, state.kind, nbrs.idx, params)
+        d = sim.rhs(state.x, state.v, state.rho, state.m, state.kind, nbrs.idx, params)
         assert d.acc.dtype == dtype and d.rho.dtype == dtype and d.p.dtype == dtype
-    carry = initial_carry(model, sp, state, nbrs, params)
-    out = jax.jit(make_step(model, sp))(carry, params, jnp.asarray(1e-4, dtype))
+    carry = sim.init(state, params, nbrs, differentiable=True)
+    out = jax.jit(sim.step)(carry, params, jnp.asarray(1e-4, dtype))
     assert out.state.x.dtype == dtype and out.state.v.dtype == dtype

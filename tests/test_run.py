@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 import jaxsph as js
-from jaxsph.integrators import blank_carry, initial_carry, make_step
-from jaxsph.neighbors import make_neighbor_fn, make_space, to_box
+
+# The neighbour settings of the runner tests that build a simulation by hand.
+NEIGHBORS = js.NeighborConfig(skin=0.25, capacity_multiplier=1.5)
 
 
 def _ke(v):
@@ -94,16 +95,14 @@ def test_float32_and_float64_agree():
 
 def test_vmap_of_the_step_equals_separate_runs(tgv_small):
     sc = tgv_small
-    params = sc.params.astype(np.float64)
-    sp = make_space(sc.domain, 1.25 * float(params.h), np.float64)
-    nbrs = make_neighbor_fn(sp, float(params.h), 0.25 * float(params.h), 1.5).allocate(
-        to_box(sp, jnp.asarray(sc.state.x)))
-    state = jax.tree_util.tree_map(jnp.asarray, sc.state)
-    step = make_step(sc.model, sp)
+    sim = js.make_simulation(sc, NEIGHBORS)
+    state, params = sim.prepare(sc.state, sc.params)
+    nbrs = sim.allocate(state.x)
+    step = sim.step
     dt = jnp.asarray(1e-3)
 
     def run(p):
-        carry = initial_carry(sc.model, sp, state, nbrs, p)
+        carry = sim.init(state, p, nbrs, differentiable=True)
         carry, _ = jax.lax.scan(lambda c, _: (step(c, p, dt), None), carry, None, length=20)
         return carry.state.v
 
@@ -127,32 +126,30 @@ def _starting_scenes(tgv_small):
 
 @pytest.mark.parametrize("name", ["taylor_green_shifting", "taylor_green_transport",
                                   "taylor_green_symplectic", "dam_break_row_blocks"])
-def test_simulate_starts_from_the_initial_carry(tgv_small, name):
-    """`simulate` takes a dt = 0 step of its compiled loop from a blank carry instead of
-    compiling `initial_carry`: the two carries agree (right-hand side, density, step 0)."""
-    from jaxsph import run as run_lib
-    from jaxsph.neighbors import allocate
-    from jaxsph.rhs import row_blocks
-
+def test_first_carry_holds_the_right_hand_side_at_the_initial_state(tgv_small, name):
+    """`Simulation.init` takes a dt = 0 step of the compiled loop from a blank carry: its
+    carry holds the right-hand side evaluated directly at the initial state (accelerations,
+    density, shift), the initial positions and velocities, step 0 and an ok status; the
+    differentiable start (the step itself) gives the same carry."""
     sc = _starting_scenes(tgv_small)[name]
-    nc = js.NeighborConfig()
-    state, params, sp, nfn = run_lib._prepare(sc, nc)
-    rows = row_blocks(sc.model, sc.state.kind)
-    chunk, _ = run_lib._compiled(sc.model, sp, rows)
-    nbrs = allocate(nfn, sp, state.x)
-    started = run_lib._start(chunk, blank_carry(sc.model, state, nbrs), params)
-    expected = jax.jit(lambda s, nb, p: initial_carry(sc.model, sp, s, nb, p, rows))(state, nbrs, params)
+    sim = js.make_simulation(sc)
+    state, params = sim.prepare(sc.state, sc.params)
+    nbrs = sim.allocate(state.x)
+    started = sim.init(state, params, nbrs)
+    traced = jax.jit(lambda s, nb, p: sim.init(s, p, nb, differentiable=True))(state, nbrs, params)
+    listed = nbrs.update(state.x - jnp.asarray(sim.space.origin, state.x.dtype))
+    der = jax.jit(sim.rhs)(state.x, state.v, state.rho, state.m, state.kind, listed.idx, params)
     assert int(started.step) == 0 and int(started.status) == 0 and float(started.t) == 0.0
     assert int(started.fail_step) == -1 and int(started.fail_particle) == -1
-    assert float(jnp.max(jnp.abs(expected.acc))) > 0.0
-    for a, b in ((started.acc, expected.acc), (started.state.rho, expected.state.rho),
-                 (started.state.x, expected.state.x), (started.state.v, expected.state.v),
-                 (started.shift, expected.shift)):
-        if b is None:
-            assert a is None
-            continue
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
-    np.testing.assert_array_equal(np.asarray(started.nbrs.idx), np.asarray(expected.nbrs.idx))
+    assert float(jnp.max(jnp.abs(der.acc))) > 0.0
+    for carry in (started, traced):
+        for a, b in ((carry.acc, der.acc), (carry.state.rho, der.rho), (carry.state.x, state.x),
+                     (carry.state.v, state.v), (carry.shift, der.shift)):
+            if b is None:
+                assert a is None
+                continue
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(np.asarray(carry.nbrs.idx), np.asarray(listed.idx))
 
 
 def test_second_simulate_with_new_params_does_not_recompile(tgv_small):
@@ -166,13 +163,10 @@ def test_second_simulate_with_new_params_does_not_recompile(tgv_small):
 def test_model_without_viscosity_compiles_to_fewer_operations(tgv_small):
     def flops(model):
         sc = tgv_small.replace(model=model)
-        sp = make_space(sc.domain, 1.25 * float(sc.params.h), np.float64)
-        nbrs = make_neighbor_fn(sp, float(sc.params.h), 0.25 * float(sc.params.h), 1.5).allocate(
-            to_box(sp, jnp.asarray(sc.state.x)))
-        params = sc.params.astype(np.float64)
-        state = jax.tree_util.tree_map(jnp.asarray, sc.state)
-        carry = initial_carry(model, sp, state, nbrs, params)
-        step = jax.jit(make_step(model, sp))
+        sim = js.make_simulation(sc, NEIGHBORS)
+        state, params = sim.prepare(sc.state, sc.params)
+        carry = sim.init(state, params)
+        step = jax.jit(sim.step)
         compiled = step.lower(carry, params, jnp.asarray(1e-3)).compile()
         cost = compiled.cost_analysis()
         cost = cost[0] if isinstance(cost, (list, tuple)) else cost
@@ -224,7 +218,7 @@ def test_density_out_of_range_freezes_the_state(tgv_small):
 
 def test_escape_from_a_closed_domain_is_flagged():
     dx = 0.05
-    x = js.scenes._lattice.lattice([0.4, 0.4], [0.6, 0.6], dx)
+    x = js.scenes.lattice([0.4, 0.4], [0.6, 0.6], dx)
     n = len(x)
     v = np.tile([[5.0, 0.0]], (n, 1))
     state = js.State(x=x, v=v, rho=np.full(n, 1000.0), m=np.full(n, 1000.0 * dx * dx), kind=np.zeros(n, np.int32))

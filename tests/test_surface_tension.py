@@ -9,27 +9,22 @@ import numpy as np
 import pytest
 
 import jaxsph as js
-from jaxsph.neighbors import make_neighbor_fn, make_space, to_box
-from jaxsph.rhs import make_rhs
 from jaxsph.timestep import stable_dt
 
 
 def _start(scene):
-    s = jax.tree_util.tree_map(jnp.asarray, scene.state)
-    params = scene.params.astype(s.x.dtype)
-    h = float(params.h)
-    sp = make_space(scene.domain, 1.4 * h, s.x.dtype)
-    nbrs = make_neighbor_fn(sp, h, 0.4 * h, 1.25).allocate(to_box(sp, s.x))
-    return s, params, sp, nbrs
+    sim = js.make_simulation(scene)
+    s, params = sim.prepare(scene.state, scene.params)
+    return s, params, sim.allocate(s.x)
 
 
 def _surface_acc(model, scene):
     """Acceleration of the surface-tension term alone (the state is at rest and at ρ0)."""
-    s, params, sp, nbrs = _start(scene)
-    rhs = make_rhs(model, sp)
-    bare = make_rhs(model.replace(surface_tension="none"), sp)
-    args = (s.x, s.v, s.rho, s.m, s.kind, nbrs.idx, params)
-    return np.asarray(rhs(*args).acc - bare(*args).acc), np.asarray(s.x)
+    sim = js.make_simulation(scene.replace(model=model))
+    bare = js.make_simulation(scene.replace(model=model.replace(surface_tension="none")))
+    nbrs = sim.allocate(scene.state.x)
+    acc = sim.derivatives(scene.state, scene.params, nbrs).acc - bare.derivatives(scene.state, scene.params, nbrs).acc
+    return np.asarray(acc), np.asarray(scene.state.x)
 
 
 @pytest.mark.parametrize("name", ["csf", "cohesion"])
@@ -170,7 +165,7 @@ def test_square_droplet_stays_round(square):
 
 def test_capillary_limit_joins_the_time_step():
     scene = js.scenes.droplet(nx=10, dtype=np.float64, sigma=5000.0)
-    s, params, _, _ = _start(scene)
+    s, params, _ = _start(scene)
     zero = jnp.zeros_like(s.v)
     with_st = float(stable_dt(scene.model, params, s.rho, s.v, zero, s.kind))
     without = float(stable_dt(scene.model.replace(surface_tension="cohesion"), params, s.rho, s.v, zero, s.kind))
@@ -182,10 +177,10 @@ def test_capillary_limit_joins_the_time_step():
 
 def test_model_without_surface_tension_compiles_fewer_ops():
     scene = js.scenes.droplet(nx=8, dtype=np.float64)
-    s, params, sp, nbrs = _start(scene)
+    s, params, nbrs = _start(scene)
 
     def flops(model):
-        rhs = make_rhs(model, sp)
+        rhs = js.make_simulation(scene.replace(model=model)).rhs
         f = jax.jit(lambda x: rhs(x, s.v, s.rho, s.m, s.kind, nbrs.idx, params).acc)
         return f.lower(s.x).compile().cost_analysis()["flops"]
 

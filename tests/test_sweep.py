@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import jaxsph as js
-from jaxsph.sweep import member_params
+from jaxsph.run import member_params
 
 NU = [0.005, 0.02]
 STIFFNESS = [80.0, 150.0]

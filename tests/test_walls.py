@@ -1,6 +1,8 @@
 """Walls (Adami, Hu & Adams 2012), δ-SPH density diffusion, and the wall-bounded scenes against
 their series solutions, hydrostatics, Ghia et al. (1982) and Martin & Moyce (1952)."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,9 +12,7 @@ import jaxsph as js
 from jaxsph import density as density_lib
 from jaxsph.kernels import get_kernel
 from jaxsph.model import kind_block
-from jaxsph.neighbors import make_neighbor_fn, make_space, pair_geometry, to_box
-from jaxsph.rhs import make_rhs
-from jaxsph.scenes._tables import read_table
+from jaxsph.scenes import read_table
 
 
 def _fluid_inside(res, scene):
@@ -24,14 +24,9 @@ def _fluid_inside(res, scene):
 
 
 def _rhs_at_start(scene):
-    state, params = scene.state, scene.params.astype(np.asarray(scene.state.x).dtype)
-    h = float(params.h)
-    sp = make_space(scene.domain, 1.4 * h, state.x.dtype)
-    nbrs = make_neighbor_fn(sp, h, 0.4 * h, 1.25).allocate(to_box(sp, jnp.asarray(state.x)))
-    rhs = make_rhs(scene.model, sp)
-    der = rhs(jnp.asarray(state.x), jnp.asarray(state.v), jnp.asarray(state.rho), jnp.asarray(state.m),
-              jnp.asarray(state.kind), nbrs.idx, params)
-    return sp, nbrs, params, der
+    """The right-hand side at the scene's initial state (every row evaluated)."""
+    sim = js.make_simulation(scene)
+    return dataclasses.replace(sim, rows=None).derivatives(scene.state, scene.params)
 
 
 # ----------------------------------------------------------------------------- series solutions
@@ -86,7 +81,7 @@ def test_channel_stays_between_walls(channel):
 def test_wall_pressure_extrapolates_hydrostatics():
     """Adami's wall pressure below the floor of water at rest is ρ0 g (H − y) (y < 0)."""
     scene = js.scenes.hydrostatic_tank(nx=20, dtype=np.float64)
-    _, _, _, der = _rhs_at_start(scene)
+    der = _rhs_at_start(scene)
     x, kind = np.asarray(scene.state.x), np.asarray(scene.state.kind)
     floor = (kind == js.WALL) & (x[:, 0] > 0.2) & (x[:, 0] < 0.8)
     # Only wall particles within the support of some fluid particle take part.
@@ -121,15 +116,11 @@ def test_no_slip_ghost_velocity_mirrors_the_fluid():
         v[fluid, 0] = 0.3
         v[~fluid, 0] = 0.0
         state = scene.state.replace(v=v)
-        sp = make_space(scene.domain, 1.4 * float(scene.params.h), np.float64)
-        h = float(scene.params.h)
-        nbrs = make_neighbor_fn(sp, h, 0.4 * h, 1.25).allocate(to_box(sp, jnp.asarray(state.x)))
-        pairs = pair_geometry(sp, jnp.asarray(state.x), nbrs.idx, h)
-        k = get_kernel("cubic_spline", 2)
-        w = jnp.where(pairs.mask, k.w(pairs.r, h), 0.0)
+        pd = js.make_simulation(scene).pair_data(state.x)
+        w = pd.w
         p = jnp.zeros(state.n)
-        wv = js.walls.wall_values(model, pairs, w, jnp.asarray(state.kind), jnp.asarray(state.rho), p,
-                                  jnp.asarray(v), scene.params)
+        wv = js.walls.wall_values(model, pd.pairs, w, jnp.asarray(state.kind), jnp.asarray(state.rho), p,
+                                  jnp.asarray(v), scene.params, ghost_velocity=js.terms.WALLS[model.walls].ghost_velocity)
         near = ~fluid & (np.asarray(jnp.sum(w, axis=1)) > 0)
         np.testing.assert_allclose(np.asarray(wv.v_viscous)[near & (np.asarray(state.x)[:, 1] < 0), 0],
                                    sign * 0.3, rtol=1e-10)
@@ -145,15 +136,11 @@ def test_wall_suction_off_floors_the_wall_pressure_at_zero():
     y = np.asarray(s.x)[:, 1]
     # Fluid under tension near the right half of the floor, compressed elsewhere.
     p = np.where(fluid, np.where(np.asarray(s.x)[:, 0] > 0.5, -500.0, 2000.0 * (1.0 - y)), 0.0)
-    h = float(scene.params.h)
-    sp = make_space(scene.domain, 1.4 * h, np.float64)
-    nbrs = make_neighbor_fn(sp, h, 0.4 * h, 1.25).allocate(to_box(sp, jnp.asarray(s.x)))
-    pairs = pair_geometry(sp, jnp.asarray(s.x), nbrs.idx, h)
-    w = jnp.where(pairs.mask, get_kernel(scene.model.kernel, 2).w(pairs.r, h), 0.0)
-    args = (pairs, w, jnp.asarray(s.kind), jnp.asarray(s.rho), jnp.asarray(p), jnp.asarray(s.v), scene.params)
+    pd = js.make_simulation(scene).pair_data(s.x)
+    args = (pd.pairs, pd.w, jnp.asarray(s.kind), jnp.asarray(s.rho), jnp.asarray(p), jnp.asarray(s.v), scene.params)
     model = scene.model.replace(gravity=False)
-    suction = js.walls.wall_values(model, *args)
-    floored = js.walls.wall_values(model.replace(wall_suction=False), *args)
+    suction = js.walls.wall_values(model, *args, ghost_velocity=js.terms.WALLS[model.walls].ghost_velocity)
+    floored = js.walls.wall_values(model.replace(wall_suction=False), *args, ghost_velocity=js.terms.WALLS[model.walls].ghost_velocity)
     p_s, p_f = np.asarray(suction.p), np.asarray(floored.p)
     assert np.any(p_s[~fluid] < -100.0) and np.any(p_s[~fluid] > 100.0)
     np.testing.assert_array_equal(p_f, np.where(fluid, p_s, np.maximum(p_s, 0.0)))
@@ -172,17 +159,15 @@ def test_wall_pass_over_the_wall_block_equals_the_pass_over_every_row():
     rows = kind_block(kind, js.WALL)
     walls = np.flatnonzero(kind == js.WALL)
     assert rows == (walls[0], walls[-1] + 1) and np.all(kind[rows[0]:rows[1]] == js.WALL)
-    h = float(scene.params.h)
-    sp = make_space(scene.domain, 1.4 * h, np.float64)
-    nbrs = make_neighbor_fn(sp, h, 0.4 * h, 1.25).allocate(to_box(sp, jnp.asarray(s.x)))
-    pairs = pair_geometry(sp, jnp.asarray(s.x), nbrs.idx, h)
-    w = jnp.where(pairs.mask, get_kernel(scene.model.kernel, 2).w(pairs.r, h), 0.0)
+    pd = js.make_simulation(scene).pair_data(s.x)
+    pairs, w = pd.pairs, pd.w
+    ghost = js.terms.WALLS[scene.model.walls].ghost_velocity
     rng = np.random.default_rng(3)
     v = jnp.asarray(np.where((kind == js.FLUID)[:, None], rng.normal(size=s.v.shape), 0.0))
     p = jnp.asarray(np.where(kind == js.FLUID, 1e3 * rng.random(len(kind)), 0.0))
     args = (pairs, w, jnp.asarray(kind), jnp.asarray(s.rho), p, v, scene.params)
-    every = js.walls.wall_values(scene.model, *args)
-    block = js.walls.wall_values(scene.model, *args, rows=rows)
+    every = js.walls.wall_values(scene.model, *args, ghost_velocity=ghost)
+    block = js.walls.wall_values(scene.model, *args, rows=rows, ghost_velocity=ghost)
     assert np.any(np.asarray(every.p)[kind == js.WALL] > 10.0)
     for a, b in zip(jax.tree_util.tree_leaves(every), jax.tree_util.tree_leaves(block)):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
@@ -211,15 +196,14 @@ def test_right_hand_side_on_row_blocks_equals_the_full_evaluation(viscosity, den
     blocks = js.rhs.row_blocks(model, scene.state.kind)
     n_fluid = int(np.sum(np.asarray(scene.state.kind) == js.FLUID))
     assert blocks == js.rhs.RowBlocks(fluid=(0, n_fluid), wall=(n_fluid, scene.state.n))
-    h = float(params.h)
-    sp = make_space(scene.domain, 1.4 * h, np.float64)
-    nbrs = make_neighbor_fn(sp, h, 0.4 * h, 1.25).allocate(to_box(sp, s.x))
+    sim = js.make_simulation(scene.replace(model=model))
+    nbrs = sim.allocate(s.x)
     rng = np.random.default_rng(5)
     v = jnp.where((s.kind == js.FLUID)[:, None], jnp.asarray(rng.normal(size=s.v.shape)), 0.0)
     rho = s.rho * (1.0 + 0.01 * jnp.asarray(rng.random(scene.state.n)))
     outputs = []
     for rows in (None, blocks):
-        rhs = make_rhs(model, sp, rows)
+        rhs = dataclasses.replace(sim, rows=rows).rhs
         outputs.append(jax.jit(lambda x, rhs=rhs: rhs(x, v, rho, s.m, s.kind, nbrs.idx, params, 1e-4))(s.x))
     full, blocked = outputs
     assert float(jnp.max(jnp.abs(full.acc))) > 1.0 and float(jnp.max(jnp.abs(full.drho))) > 1.0
@@ -271,13 +255,8 @@ def test_density_diffusion_conserves_volume_and_smooths():
     bump = np.exp(-np.sum((x - [0.5, 0.5]) ** 2, axis=1) / 0.02)
     rho[fluid] = 1000.0 * (1.0 + 0.01 * bump[fluid])
     params = scene.params
-    h = float(params.h)
-    sp = make_space(scene.domain, 1.4 * h, np.float64)
-    nbrs = make_neighbor_fn(sp, h, 0.4 * h, 1.25).allocate(to_box(sp, jnp.asarray(x)))
-    pairs = pair_geometry(sp, jnp.asarray(x), nbrs.idx, h)
-    k = get_kernel("cubic_spline", 2)
-    f = jnp.where(pairs.mask, k.dw_dr_over_r(pairs.r, h), 0.0)
-    d = np.asarray(density_lib.density_diffusion_rate(pairs, f, jnp.asarray(state.m), jnp.asarray(rho),
+    pd = js.make_simulation(scene).pair_data(x)
+    d = np.asarray(density_lib.density_diffusion_rate(pd.pairs, pd.f_ab, jnp.asarray(state.m), jnp.asarray(rho),
                                                        jnp.asarray(state.kind), params, 44.3))
     vol = np.asarray(state.m) / rho
     assert abs(np.sum(vol * d)) < 1e-10 * np.sum(vol * np.abs(d))
@@ -289,15 +268,9 @@ def test_density_diffusion_leaves_hydrostatics_alone():
     """With the hydrostatic part removed, D ≈ 0 in water at rest; without, it is not."""
     scene = js.scenes.hydrostatic_tank(nx=20, dtype=np.float64)
     state, params = scene.state, scene.params
-    x = jnp.asarray(state.x)
-    h = float(params.h)
-    sp = make_space(scene.domain, 1.4 * h, np.float64)
-    nbrs = make_neighbor_fn(sp, h, 0.4 * h, 1.25).allocate(to_box(sp, x))
-    pairs = pair_geometry(sp, x, nbrs.idx, h)
-    k = get_kernel("cubic_spline", 2)
-    f = jnp.where(pairs.mask, k.dw_dr_over_r(pairs.r, h), 0.0)
+    pd = js.make_simulation(scene).pair_data(state.x)
     c0 = scene.meta["c0"]
-    args = (pairs, f, jnp.asarray(state.m), jnp.asarray(state.rho), jnp.asarray(state.kind), params, c0)
+    args = (pd.pairs, pd.f_ab, jnp.asarray(state.m), jnp.asarray(state.rho), jnp.asarray(state.kind), params, c0)
     corrected = np.asarray(density_lib.density_diffusion_rate(*args, gravity=params.gravity))
     plain = np.asarray(density_lib.density_diffusion_rate(*args))
     fluid = np.asarray(state.kind) == js.FLUID
@@ -311,11 +284,12 @@ def test_density_diffusion_leaves_hydrostatics_alone():
 
 def test_model_without_walls_or_diffusion_compiles_fewer_ops():
     scene = js.scenes.hydrostatic_tank(nx=8, dtype=np.float64)
-    sp, nbrs, params, _ = _rhs_at_start(scene)
-    s = jax.tree_util.tree_map(jnp.asarray, scene.state)
+    nbrs = js.make_simulation(scene).allocate(scene.state.x)
 
     def flops(model):
-        rhs = make_rhs(model, sp)
+        sim = js.make_simulation(scene.replace(model=model))
+        s, params = sim.prepare(scene.state, scene.params)
+        rhs = dataclasses.replace(sim, rows=None).rhs
         f = jax.jit(lambda x: rhs(x, s.v, s.rho, s.m, s.kind, nbrs.idx, params).acc)
         return f.lower(jnp.asarray(s.x)).compile().cost_analysis()["flops"]
 

@@ -1,5 +1,7 @@
 """Scenes: initial particles, model, parameters and domain, each with its reference solution."""
 
+from jaxsph.scenes._lattice import lattice
+from jaxsph.scenes._tables import read_table
 from jaxsph.scenes.cavity import ghia_centerlines, lid_driven_cavity
 from jaxsph.scenes.channels import (
     couette,
@@ -38,6 +40,7 @@ __all__ = [
     "ghia_centerlines",
     "hydrostatic_reference_path",
     "hydrostatic_tank",
+    "lattice",
     "lid_driven_cavity",
     "martin_moyce_front",
     "martin_moyce_reference_path",
@@ -45,6 +48,7 @@ __all__ = [
     "poiseuille_reference_path",
     "poiseuille_velocity",
     "rayleigh_frequency",
+    "read_table",
     "square_droplet",
     "taylor_green",
     "taylor_green_reference_path",

@@ -1,0 +1,118 @@
+"""What runs return: frames, results, trajectories, sweep results, and decoding a status.
+
+The floor below `jaxsph.io` (which writes and reads these) and the run layer (which makes
+them): it imports neither.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import numpy as np
+
+from jaxsph.model import Params, State
+from jaxsph.status import FAILURE_MASK, Status
+
+__all__ = ["Frames", "Result", "SweepResult", "Trajectory", "decode_status"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Frames:
+    """Saved frames as NumPy arrays: t ``[F]``, x ``[F, n, d]``, v ``[F, n, d]``, rho, p ``[F, n]``
+    (a sweep's carry a leading member axis on x, v, rho and p)."""
+
+    t: np.ndarray
+    x: np.ndarray
+    v: np.ndarray
+    rho: np.ndarray
+    p: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class Result:
+    """What `simulate` returns.
+
+    Attributes:
+      frames: the saved `Frames` (up to the last good state on failure).
+      kind: particle kinds ``[n]``.
+      status: the decoded `Status`.
+      steps: number of steps taken.
+      dt: the time step used.
+      wall_time: seconds of wall-clock time, compilation included.
+      compile_time: seconds spent compiling during this call.
+      compile_count: number of XLA compilations during this call.
+      neighbor_regrowths: how often the neighbour list overflowed and was reallocated.
+      state: the final `State` (device arrays).
+      params: the `Params` used (in the working dtype).
+      scene: the input scene.
+    """
+
+    frames: Frames
+    kind: np.ndarray
+    status: Status
+    steps: int
+    dt: float
+    wall_time: float
+    compile_time: float
+    compile_count: int
+    neighbor_regrowths: int
+    state: State
+    params: Params
+    scene: Any
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """What `rollout` returns (device arrays, differentiable).
+
+    Attributes:
+      t: frame times ``[F]``; x, v ``[F, n, d]``; rho ``[F, n]``;
+      status: sticky status bits (int32 scalar); final: the final `State`.
+    """
+
+    t: jax.Array
+    x: jax.Array
+    v: jax.Array
+    rho: jax.Array
+    status: jax.Array
+    final: State
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """What `sweep` returns.
+
+    Attributes:
+      frames: `Frames` with a leading member axis: t ``[F]``, x ``[B, F, n, d]``, v, rho, p.
+      valid: ``[B, F]``, False for frames after a member's failure (those repeat its last
+        good state).
+      params: the members' `Params` (leaves ``[B]``, NumPy).
+      status: one `Status` per member.
+      steps: steps taken per member ``[B]``; dt: time step per member ``[B]``.
+      wall_time, compile_time, compile_count: for the whole sweep.
+      neighbor_regrowths: reallocations of the shared neighbour capacity.
+      kind: particle kinds ``[n]``.
+    """
+
+    frames: Frames
+    valid: np.ndarray
+    params: Params
+    status: list
+    steps: np.ndarray
+    dt: np.ndarray
+    wall_time: float
+    compile_time: float
+    compile_count: int
+    neighbor_regrowths: int
+    kind: np.ndarray
+
+
+def decode_status(code, fail_step, t, fail_particle) -> Status:
+    """The `Status` of a carry's sticky bits, first failing step, clock and particle (host
+    values); the time is the clock of the frozen state, nan when nothing failed."""
+    failed = int(code) & FAILURE_MASK
+    return Status(code=failed, step=int(fail_step), time=float(t) if failed else float("nan"),
+                  particle=int(fail_particle))

@@ -1,0 +1,21 @@
+"""The run layer: validation, the program of a run, the one host loop, and the front doors.
+
+    validate.py    checks of a scene and of run arguments (host, before tracing)
+    program.py     make_simulation -> Simulation: space, neighbour functions, first carry,
+                   compiled chunk loop and dt rule of a scene (the compiled-program caches)
+    driver.py      drive: the host loop over frame intervals (chunks, overflow regrowth,
+                   status) with observers (frame store, progress bar)
+    checkpoint.py  checkpoint files of simulate, from the carry's own pytree
+    timing.py      compile-time accounting
+    simulate.py    simulate (host loop) and rollout (pure, differentiable)
+    sweep.py       sweep and member_params (groups of members through the same driver)
+"""
+
+from jaxsph.neighbors import NeighborConfig
+from jaxsph.run.program import Members, Simulation, make_simulation
+from jaxsph.run.simulate import rollout, simulate
+from jaxsph.run.sweep import member_params, sweep
+from jaxsph.run.validate import validate
+
+__all__ = ["Members", "NeighborConfig", "Simulation", "make_simulation", "member_params", "rollout", "simulate",
+           "sweep", "validate"]

@@ -1,0 +1,98 @@
+"""Checkpoints of `simulate`: the loop carry and the frames so far, in one HDF5 file.
+
+The carry is written leaf by leaf under its own pytree paths (``carry/state/x``,
+``carry/nbrs/idx``, ...), so every field of the carry is saved, whatever fields it gains;
+the neighbour list's static sizes go to attributes. A checkpoint records a fingerprint of
+the run (initial state, Params, Model, times, domain) and is only resumed by the same run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.errors import ConfigError
+from jaxsph.io import _h5py, atomic_path, model_to_json
+from jaxsph.run.driver import FrameStore
+
+__all__ = ["Checkpoint", "fingerprint", "load", "save"]
+
+_NEIGHBOR_SIZES = ("max_occupancy", "cell_list_capacity")
+
+
+def fingerprint(scene, t_end, n_frames) -> str:
+    """A digest of what a checkpoint must match: initial state, Params, Model, times, domain."""
+    digest = hashlib.sha256()
+    for leaf in jax.tree_util.tree_leaves((scene.state, scene.params)):
+        a = np.ascontiguousarray(np.asarray(leaf))
+        digest.update(str((a.dtype, a.shape)).encode())
+        digest.update(a.tobytes())
+    digest.update(model_to_json(scene.model).encode())
+    digest.update(repr((float(t_end), int(n_frames), scene.domain)).encode())
+    return digest.hexdigest()
+
+
+def _leaf_names(carry):
+    paths, _ = jax.tree_util.tree_flatten_with_path(carry)
+    return ["carry" + "".join(f"/{getattr(k, 'name', k)}" for k in path) for path, _ in paths]
+
+
+def save(path, digest: str, carry, store: FrameStore) -> None:
+    """Write ``carry`` and the frames of ``store`` (one run's), atomically."""
+    h5py = _h5py()
+    carry_h, states = jax.device_get((carry, [s[0] for s in store.states]))
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["fingerprint"] = digest
+            for name, leaf in zip(_leaf_names(carry_h), jax.tree_util.tree_leaves(carry_h)):
+                f.create_dataset(name, data=np.asarray(leaf))
+            for size in _NEIGHBOR_SIZES:
+                value = getattr(carry_h.nbrs, size)
+                f.attrs[f"nbrs_{size}"] = -1 if value is None else int(value)
+            f.create_dataset("frames/t", data=np.asarray(store.t, float))
+            for name in ("x", "v", "rho"):
+                f.create_dataset(f"frames/{name}", data=np.stack([np.asarray(getattr(s, name)) for s in states]))
+
+
+def load(path, digest: str, template) -> tuple[object, FrameStore]:
+    """The carry (shaped like ``template``, a fresh first carry of the same run) and the
+    frames of a checkpoint."""
+    h5py = _h5py()
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("fingerprint", "") != digest:
+            raise ConfigError(
+                f"checkpoint: {path!r} belongs to another run (scene, Params, Model, t_end or n_frames differ); "
+                "delete it or pass another path"
+            )
+        names = _leaf_names(template)
+        missing = [n for n in names if n not in f]
+        if missing:
+            raise ConfigError(f"checkpoint: {path!r} lacks {missing}; it was written by another version")
+        leaves = [jnp.asarray(f[n][()]) for n in names]
+        sizes = {s: int(f.attrs[f"nbrs_{s}"]) for s in _NEIGHBOR_SIZES}
+        t = list(f["frames/t"][()])
+        frames = {name: f[f"frames/{name}"][()] for name in ("x", "v", "rho")}
+    carry = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(template), leaves)
+    nbrs = dataclasses.replace(carry.nbrs, **{s: (None if v < 0 else v) for s, v in sizes.items()})
+    carry = dataclasses.replace(carry, nbrs=nbrs)
+    state = carry.state
+    states = [[state.replace(x=jnp.asarray(frames["x"][k]), v=jnp.asarray(frames["v"][k]),
+                             rho=jnp.asarray(frames["rho"][k]))] for k in range(len(t))]
+    return carry, FrameStore(t=[float(a) for a in t], states=states, ok=[np.ones(1, bool)] * len(t))
+
+
+class Checkpoint:
+    """Observer that rewrites the checkpoint after every frame."""
+
+    def __init__(self, path, digest: str, store: FrameStore):
+        self.path, self.digest, self.store = path, digest, store
+
+    def frame(self, t, carries, ok):
+        save(self.path, self.digest, carries[0], self.store)
+
+    def close(self):
+        pass

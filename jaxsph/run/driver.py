@@ -1,0 +1,131 @@
+"""The one host loop of `simulate` and `sweep`.
+
+``drive(sim, groups, targets, observers)`` advances groups of carries (one carry for
+`simulate`; one per group of members for `sweep`) through the frame times ``targets``: for
+each frame interval it dispatches the compiled chunk of every group, reads the status codes
+once, and on a neighbour-list overflow grows the lists from the interval's start and reruns
+it (`Simulation.regrow`), so the result equals a run that never overflowed. Then each
+observer sees the frame. The loop ends after the last frame, or once every member has failed.
+
+Observers are objects with ``frame(t, carries, ok)`` (``ok``: a bool per member) and
+``close()``: the frame store, the HDF5 writer, the checkpoint and the progress bar are
+observers, so the loop knows none of them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.status import FAILURE_MASK, StatusFlag
+
+__all__ = ["FrameStore", "Group", "ProgressBar", "drive", "frame_targets", "frame_times", "steps_per_interval"]
+
+
+def frame_times(t_end, n_frames) -> np.ndarray:
+    """Frame k at k·t_end/(n_frames − 1); one frame: t_end only."""
+    if n_frames == 1:
+        return np.array([float(t_end)])
+    return np.linspace(0.0, float(t_end), int(n_frames))
+
+
+def frame_targets(t_end, n_frames) -> np.ndarray:
+    """The frame times a run advances to (all but t = 0, which is the initial state)."""
+    times = frame_times(t_end, n_frames)
+    return times[1:] if n_frames > 1 else times
+
+
+def steps_per_interval(interval: float, dt_max):
+    """``(dt, n)``: the fewest ``n`` steps of ``dt`` <= ``dt_max`` that fill ``interval``
+    exactly (elementwise for arrays of limits)."""
+    dt_max = np.asarray(dt_max, float)
+    n = np.maximum(1, np.ceil(interval / dt_max * (1 - 1e-12))).astype(np.int32)
+    return interval / n, n
+
+
+@dataclasses.dataclass
+class Group:
+    """One call of the chunk loop: its carry, `Params`, dt and step count (device arrays)."""
+
+    carry: object
+    params: object
+    dt: object
+    n_steps: object
+
+
+def status_codes(carries) -> np.ndarray:
+    """The status bits of every member of ``carries`` (one host sync)."""
+    return np.concatenate([np.atleast_1d(np.asarray(c.status)) for c in carries])
+
+
+def drive(sim, groups: list[Group], targets, observers=()) -> tuple[list, int]:
+    """Run ``groups`` through the frame times ``targets``; returns the final carries and the
+    number of neighbour-list regrowths (see the module docstring)."""
+    carries = [g.carry for g in groups]
+    regrowths = 0
+    for t_frame in targets:
+        t_arr = jnp.asarray(t_frame, sim.dtype)
+        starts = carries
+        while True:
+            # Dispatched one after another without waiting; the host syncs on the codes.
+            carries = [sim.chunk(c, g.params, g.dt, g.n_steps, t_arr) for c, g in zip(starts, groups)]
+            codes = status_codes(carries)
+            overflow = ((codes & StatusFlag.NEIGHBOR_OVERFLOW) != 0) & ((codes & FAILURE_MASK) == 0)
+            if not overflow.any():
+                break
+            # Grow the lists from the interval's start and rerun it: the pairs inside h are
+            # the same, so the result equals an ample list's.
+            starts = sim.regrow(starts)
+            regrowths += 1
+        ok = (codes & FAILURE_MASK) == 0
+        if not ok.any():
+            break
+        for observer in observers:
+            observer.frame(float(t_frame), carries, ok)
+    for observer in observers:
+        observer.close()
+    jax.block_until_ready(carries)
+    return carries, regrowths
+
+
+class FrameStore:
+    """Observer that keeps each frame's states (device arrays) and which members were ok."""
+
+    def __init__(self, t=(), states=(), ok=()):
+        self.t = list(t)
+        self.states = list(states)
+        self.ok = list(ok)
+
+    def frame(self, t, carries, ok):
+        self.t.append(float(t))
+        self.states.append([c.state for c in carries])
+        self.ok.append(np.asarray(ok))
+
+    def close(self):
+        pass
+
+
+class ProgressBar:
+    """Observer that shows simulated time, steps and steps per second (tqdm)."""
+
+    def __init__(self, total: float, desc: str, initial: float = 0.0, steps_before: int = 0):
+        from tqdm.auto import tqdm
+
+        self._bar = tqdm(total=float(total), initial=float(initial), desc=desc, unit="s",
+                         bar_format="{desc}: {percentage:3.0f}%|{bar}| t = {n:.4g}/{total:.4g} s "
+                                    "[{elapsed}<{remaining}{postfix}]")
+        self._steps_before = steps_before
+        self._clock = time.perf_counter()
+
+    def frame(self, t, carries, ok):
+        self._bar.update(float(t) - self._bar.n)
+        steps = max(int(np.max(np.asarray(c.step))) for c in carries)
+        rate = (steps - self._steps_before) / max(time.perf_counter() - self._clock, 1e-9)
+        self._bar.set_postfix_str(f"{steps} steps, {rate:.0f} steps/s")
+
+    def close(self):
+        self._bar.close()

@@ -1,0 +1,329 @@
+"""The program of a run: `make_simulation` and the `Simulation` it returns.
+
+``sim = make_simulation(scene)`` holds what a run of ``scene`` needs, in jax-md's
+``(init_fn, step_fn)`` idiom:
+
+    sim.space, sim.neighbor_fn        # `neighbors.Space` and `neighbors.NeighborFn` (h, skin)
+    nbrs = sim.allocate(state.x)      # a neighbour list, on the host
+    carry = sim.init(state, params)   # the first carry (`integrators.first_carry`)
+    sim.step(carry, params, dt)       # one status-checked step (pure, traceable)
+    sim.chunk(carry, params, dt, n_steps, t_frame)   # the compiled loop of one frame interval
+    sim.dt_limit(carry, params)       # the compiled stability limit of a carry
+    sim.rhs(x, v, rho, m, kind, idx, params)         # the right-hand side (pure)
+    sim.derivatives(state, params)    # the right-hand side at a state
+    sim.pair_data(x)                  # pair geometry and kernel values at positions x
+
+``sim.rows`` are the scene's static row blocks (`rhs.row_blocks`). A sweep's simulation
+(``members=Members(width, mesh)``) runs groups of ``width`` members on each device of
+``mesh``: its chunk, dt rule and `init` take carries and `Params` with a leading member axis.
+
+Caches (bounded, all here or with the object they serve):
+- compiled programs (chunk loop and dt rule), keyed by the Model, its registry entries, the
+  space, the row blocks and the member grouping: `_programs`, 32 entries;
+- compiled EOS calls for frame pressures: `_pressure_program`, 16 entries;
+- spaces and neighbour functions: `neighbors.make_space`, `neighbors.make_neighbor_fn`, 64
+  each; the cell-list functions its lists share: each `neighbors.NeighborFn`;
+- compiler-option probes: `compiler._accepted`.
+A second run with new `Params` hits these caches and compiles nothing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from jaxsph import eos as eos_lib
+from jaxsph.compiler import jit
+from jaxsph.integrators import Carry, blank_carry, first_carry, make_step
+from jaxsph.model import State
+from jaxsph.kernels import get_kernel
+from jaxsph.neighbors import NeighborConfig, allocate, make_neighbor_fn, make_space, pair_geometry, to_box
+from jaxsph.rhs import make_rhs, row_blocks
+from jaxsph.terms import PairData, model_terms
+from jaxsph.timestep import stable_dt
+
+__all__ = ["Members", "Simulation", "make_chunk", "make_simulation"]
+
+_AXIS = "batch"  # the mesh axis a sweep's members are split over
+_MEMBERS = "members"  # the vmapped axis inside a group of members
+
+
+def make_chunk(step, axis_name=None):
+    """``chunk(carry, params, dt, n_steps, t_frame)``: up to ``n_steps`` steps, stopping early
+    on a failure, then the clock set to the frame time (un-jitted).
+
+    With ``axis_name`` (the vmapped axis of a sweep) the loop's condition is taken across the
+    batch (``lax.psum``): the loop runs while any member still has steps to take and each
+    member's step is held once it is done. A condition that differed between members would
+    make `vmap` select the whole carry, neighbour list included, after every step.
+    """
+
+    def chunk(carry: Carry, params, dt, n_steps, t_frame):
+        def running(i, cr):
+            return (i < n_steps) & (cr.status == 0)
+
+        def cond(c):
+            i, cr = c
+            if axis_name is None:
+                return running(i, cr)
+            return jax.lax.psum(running(i, cr).astype(jnp.int32), axis_name) > 0
+
+        def body(c):
+            i, cr = c
+            if axis_name is None:
+                return i + 1, step(cr, params, dt)
+            return i + 1, step(cr, params, dt, active=i < n_steps)
+
+        _, carry = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry))
+        # Land exactly on the frame time (the clock accumulates dt in floating point).
+        t = jnp.where(carry.status == 0, t_frame.astype(carry.t.dtype), carry.t)
+        return dataclasses.replace(carry, t=t)
+
+    return chunk
+
+
+def dt_limit(model):
+    """``limit(carry, params)``: the stability limit of a carry's state (`timestep.stable_dt`)."""
+
+    def limit(carry, params):
+        s = carry.state
+        return stable_dt(model, params, s.rho, s.v, carry.acc, s.kind)
+
+    return limit
+
+
+@dataclasses.dataclass(frozen=True)
+class Members:
+    """How a sweep groups its members: ``width`` per device of ``mesh`` (None: one device)."""
+
+    width: int = 1
+    mesh: Mesh | None = None
+
+    @property
+    def group(self) -> int:
+        """Members per call of the chunk loop (devices × width)."""
+        return self.width * (1 if self.mesh is None else self.mesh.devices.size)
+
+    def shard(self, tree):
+        """``tree`` placed on the mesh, split along its leading member axis."""
+        if self.mesh is None:
+            return jax.tree_util.tree_map(jnp.asarray, tree)
+        sharding = NamedSharding(self.mesh, PartitionSpec(_AXIS))
+        return jax.tree_util.tree_map(lambda a: jax.device_put(a, sharding), tree)
+
+
+def local_mesh() -> Mesh | None:
+    """A one-axis mesh over the local devices (None for a single device)."""
+    devices = jax.devices()
+    return Mesh(np.asarray(devices), (_AXIS,)) if len(devices) > 1 else None
+
+
+@functools.lru_cache(maxsize=32)
+def _programs(model, terms, sp, rows, members, threshold_sq):
+    """Compiled chunk loop and dt rule of one run (``members`` None) or one group of members.
+
+    ``terms`` (the Model's registry entries) is part of the key, so that re-registering an
+    option under the same name builds a new program.
+    """
+    del terms  # a key only: make_step reads the registry again
+    if members is None:
+        return jit(make_chunk(make_step(model, sp, rows=rows))), jit(dt_limit(model))
+    box = jnp.asarray(sp.box, dtype=sp.dtype)
+
+    def update(nbrs, x):
+        # Every list of a vmapped group is rebuilt when any member's particles moved half the
+        # skin (lax.psum), so that the rebuild stays a real branch under vmap.
+        xb = to_box(sp, x)
+        d = jax.vmap(sp.displacement)(xb, nbrs.reference_position)
+        moved = jnp.max(jnp.sum(d * d, axis=-1)) > threshold_sq
+        anyone = jax.lax.psum(moved.astype(jnp.int32), _MEMBERS) > 0
+
+        def rebuild(nb):
+            # Move the reference away by half a box so that jax-md's own check fires.
+            far = nb.reference_position + 0.5 * box[None, :].astype(nb.reference_position.dtype)
+            return dataclasses.replace(nb, reference_position=far).update(xb)
+
+        return jax.lax.cond(anyone, rebuild, lambda nb: nb, nbrs)
+
+    if members.width == 1:
+        # One member per device runs the solo program (its own neighbour update).
+        solo = make_chunk(make_step(model, sp, rows=rows))
+
+        def local(carry, params, dt, n_steps, t_frame):
+            squeeze = functools.partial(jax.tree_util.tree_map, lambda a: a[0])
+            out = solo(squeeze(carry), squeeze(params), dt[0], n_steps[0], t_frame)
+            return jax.tree_util.tree_map(lambda a: a[None], out)
+    else:
+        step = make_step(model, sp, neighbor_update=update, rows=rows)
+        local = jax.vmap(make_chunk(step, axis_name=_MEMBERS), in_axes=(0, 0, 0, 0, None), axis_name=_MEMBERS)
+    if members.mesh is not None:
+        spec = PartitionSpec(_AXIS)
+        local = jax.shard_map(local, mesh=members.mesh, in_specs=(spec, spec, spec, spec, PartitionSpec()),
+                              out_specs=spec)
+    return jit(local), jit(jax.vmap(dt_limit(model)))
+
+
+@functools.lru_cache(maxsize=16)
+def _pressure_program(eos, batched):
+    fn = functools.partial(eos_lib.pressure, eos)
+    return jit(jax.vmap(fn) if batched else fn)
+
+
+@functools.cache
+def _rebuild_program():
+    def rebuild(template, positions, half_box):
+        # The template's reference positions are moved half a box away so that jax-md's skin
+        # check fires and every list is built afresh from its member's positions.
+        far = dataclasses.replace(template, reference_position=template.reference_position + half_box[None, :])
+        return jax.vmap(lambda x: far.update(x))(positions)
+
+    return jit(rebuild)
+
+
+@dataclasses.dataclass(frozen=True)
+class Simulation:
+    """What a run of one scene needs (see the module docstring); made by `make_simulation`.
+
+    Attributes:
+      model: the `Model`; space: the `Space`; neighbor_fn: the `NeighborFn`;
+      neighbors: the `NeighborConfig`; rows: the static `RowBlocks` (or None);
+      dtype: the working dtype; members: the sweep's `Members` (None for one run);
+      h: the support radius the neighbour functions were made for.
+    """
+
+    model: object
+    space: object
+    neighbor_fn: object
+    neighbors: NeighborConfig
+    rows: object
+    dtype: np.dtype
+    members: Members | None = None
+
+    h: float = 0.0
+
+    @property
+    def _compiled(self):
+        threshold_sq = (0.5 * self.neighbors.skin * self.h) ** 2 if self.members else None
+        return _programs(self.model, model_terms(self.model), self.space, self.rows, self.members, threshold_sq)
+
+    @property
+    def chunk(self):
+        return self._compiled[0]
+
+    @property
+    def dt_limit(self):
+        return self._compiled[1]
+
+    @property
+    def step(self):
+        return make_step(self.model, self.space, rows=self.rows)
+
+    @property
+    def rhs(self):
+        return make_rhs(self.model, self.space, self.rows)
+
+    def prepare(self, state, params):
+        """``state`` and ``params`` as device arrays in the working dtype (kinds int32)."""
+        params = params.astype(self.dtype)
+        state = jax.tree_util.tree_map(jnp.asarray, state)
+        state = state.replace(x=state.x.astype(self.dtype), v=state.v.astype(self.dtype),
+                              rho=state.rho.astype(self.dtype), m=state.m.astype(self.dtype),
+                              kind=state.kind.astype(jnp.int32))
+        return state, params
+
+    def derivatives(self, state: State, params, nbrs=None):
+        """The right-hand side (`rhs.Derivatives`) at ``state``, with a neighbour list
+        allocated at its positions when none is given."""
+        state, params = self.prepare(state, params)
+        nbrs = self.allocate(state.x) if nbrs is None else nbrs
+        return self.rhs(state.x, state.v, state.rho, state.m, state.kind, nbrs.idx, params)
+
+    def pair_data(self, x, nbrs=None):
+        """`terms.PairData` of positions ``x`` (pairs, ∇W, (dW/dr)/r and W of the model's
+        kernel at ``params.h``), with a list allocated at ``x`` when none is given."""
+        x = jnp.asarray(x, self.dtype)
+        nbrs = self.allocate(x) if nbrs is None else nbrs
+        kernel = get_kernel(self.model.kernel, self.model.dim)
+        pairs = pair_geometry(self.space, x, nbrs.idx, self.h)
+        f_ab = jnp.where(pairs.mask, kernel.dw_dr_over_r(pairs.r, self.h), 0.0)
+        w = jnp.where(pairs.mask, kernel.w(pairs.r, self.h), 0.0)
+        return PairData(pairs, f_ab[:, None, :] * pairs.dx, f_ab, w)
+
+    def allocate(self, x, extra_capacity: int = 0):
+        """A neighbour list for positions ``x`` (host side)."""
+        return allocate(self.neighbor_fn, self.space, x, extra_capacity=extra_capacity)
+
+    def init(self, state: State, params, nbrs=None, *, differentiable: bool = False) -> Carry:
+        """The first carry: a dt = 0 step from a blank carry (`integrators.first_carry`).
+
+        By default the step is taken by the compiled chunk (nothing else is compiled); with
+        ``differentiable=True`` by the step itself, so that ``init`` can be traced under
+        `jax.grad` or `jax.vmap` (as `rollout` does). For a sweep's simulation ``params``
+        has a leading member axis of one group and the carry is the group's, on the mesh.
+        """
+        nbrs = self.allocate(state.x) if nbrs is None else nbrs
+        blank = blank_carry(self.model, state, nbrs)
+        if differentiable:
+            if self.members is not None:
+                raise ValueError("Simulation.init: differentiable=True is for a simulation of one run")
+            return first_carry(self.step, blank, params, jnp.zeros((), state.x.dtype))
+        shape = () if self.members is None else (self.members.group,)
+        place = jax.device_put if self.members is None else self.members.shard
+        if self.members is not None:
+            blank = place(jax.tree_util.tree_map(lambda a: np.broadcast_to(np.asarray(a), shape + np.shape(a)), blank))
+        zero_dt, one = place((np.zeros(shape, self.dtype), np.ones(shape, np.int32)))
+        t0 = jax.device_put(np.zeros((), self.dtype))
+        return first_carry(lambda c, p, dt: self.chunk(c, p, dt, one, t0), blank, params, zero_dt)
+
+    def regrow(self, starts: list[Carry]) -> list[Carry]:
+        """The carries ``starts`` with neighbour lists of a larger capacity, built at their
+        positions (after an overflow, to rerun a chunk from its start)."""
+        if self.members is None:
+            (start,) = starts
+            nbrs = self.allocate(start.state.x, extra_capacity=max(4, start.nbrs.idx.shape[1] // 2))
+            return [dataclasses.replace(start, nbrs=nbrs)]
+        # One list with the larger capacity, rebuilt at every member's positions in one
+        # compiled call per group; while any member's list overflows, grow by half again.
+        capacity = starts[0].nbrs.idx.shape[-1]
+        capacity += max(4, capacity // 2)
+        x0 = starts[0].state.x[0]
+        half_box = 0.5 * jnp.asarray(self.space.box, dtype=x0.dtype)
+        while True:
+            template = self.allocate(x0)
+            extra = max(0, capacity - template.idx.shape[1])
+            if extra:
+                template = self.allocate(x0, extra_capacity=extra)
+            lists = [_rebuild_program()(template, to_box(self.space, c.state.x), half_box) for c in starts]
+            if not any(bool(jnp.any(nb.did_buffer_overflow)) for nb in lists):
+                return [dataclasses.replace(c, nbrs=self.members.shard(nb)) for c, nb in zip(starts, lists)]
+            capacity = int(1.5 * template.idx.shape[1]) + 1
+
+    def pressure(self, rho, params) -> np.ndarray:
+        """EOS pressure of frame densities, through one compiled call (for a sweep's
+        simulation, ``rho`` ``[B, ...]`` with ``params`` leaves ``[B]``)."""
+        batched = self.members is not None
+        params = jax.tree_util.tree_map(jnp.asarray, params)
+        return np.asarray(_pressure_program(self.model.eos, batched)(jnp.asarray(rho), params))
+
+
+def make_simulation(scene, neighbors: NeighborConfig | None = None, *, members: Members | None = None) -> Simulation:
+    """The `Simulation` of ``scene``: space and neighbour functions for its h and the skin,
+    its row blocks, and its compiled programs (made on first use, then cached).
+
+    Args:
+      scene: the `Scene` (its Model, domain, h, working dtype and kinds are used).
+      neighbors: `NeighborConfig` (skin and capacity head-room).
+      members: group a sweep's members (`Members`); None for one run.
+    """
+    neighbors = neighbors or NeighborConfig()
+    dtype = np.dtype(np.asarray(scene.state.x).dtype)
+    h = float(np.asarray(scene.params.h).reshape(-1)[0])
+    sp = make_space(scene.domain, h * (1 + neighbors.skin), dtype)
+    nfn = make_neighbor_fn(sp, h, neighbors.skin * h, neighbors.capacity_multiplier)
+    return Simulation(model=scene.model, space=sp, neighbor_fn=nfn, neighbors=neighbors,
+                      rows=row_blocks(scene.model, scene.state.kind), dtype=dtype, members=members, h=h)

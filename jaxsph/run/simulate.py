@@ -1,0 +1,233 @@
+"""The front door `simulate` and the differentiable `rollout`.
+
+`simulate` validates on the host, makes the scene's `Simulation` (space, neighbour list with
+a skin, compiled chunk loop), starts from its first carry and hands one group to the run
+driver (`run.driver.drive`), with the frame store, the HDF5 writer, the checkpoint and the
+progress bar as observers. dt and the step count are traced, so new `Params` never
+recompile. Frames land at exact times t_k = k·t_end/(F − 1): dt is the largest value below
+the stability limit that divides the frame interval.
+
+`rollout` is the pure, fixed-step version (``lax.scan`` of ``lax.scan``), differentiable with
+`jax.grad` with respect to `Params` leaves and the initial state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.errors import ConfigError, SimulationError
+from jaxsph.model import Params, State
+from jaxsph.neighbors import NeighborConfig
+from jaxsph.rhs import row_blocks
+from jaxsph.results import Frames, Result, Trajectory, decode_status
+from jaxsph.run import checkpoint as checkpoint_lib
+from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, steps_per_interval
+from jaxsph.run.program import dt_limit, make_simulation
+from jaxsph.run.timing import CompileTimer
+from jaxsph.run.validate import validate, validate_count
+
+__all__ = ["rollout", "simulate"]
+
+
+class _Writer:
+    """Observer that appends each frame to a `jaxsph.io.TrajectoryWriter`."""
+
+    def __init__(self, writer, sim, params):
+        self.writer, self.sim, self.params = writer, sim, params
+
+    def append(self, t, state):
+        self.writer.append(t, state.x, state.v, state.rho, self.sim.pressure(state.rho, self.params))
+
+    def frame(self, t, carries, ok):
+        self.append(t, carries[0].state)
+
+    def close(self):
+        pass
+
+
+def simulate(
+    scene,
+    t_end: float,
+    n_frames: int = 11,
+    *,
+    throw: bool = True,
+    neighbors: NeighborConfig | None = None,
+    progress: bool = False,
+    output=None,
+    checkpoint=None,
+) -> Result:
+    """Run ``scene`` to ``t_end`` and save ``n_frames`` frames at exact, equally spaced times.
+
+    The time step is ``Params.dt`` when positive; otherwise the largest dt allowed by the
+    acoustic, viscous and body-force limits of the initial state (`jaxsph.timestep`, h the
+    support radius). Either is lowered to divide the frame interval exactly.
+
+    Args:
+      scene: the `Scene` to run.
+      t_end: final time (s), > 0.
+      n_frames: number of frames; frame k is at k·t_end/(n_frames − 1) (one frame: t_end only).
+      throw: raise `SimulationError` on failure (else return the result with its status).
+      neighbors: `NeighborConfig` (skin and capacity head-room).
+      progress: show a tqdm progress bar over simulated time (with steps per second).
+      output: path of an HDF5 trajectory (`jaxsph.io.TrajectoryWriter`): frames are appended
+        as they are computed and the file is published atomically at the end.
+      checkpoint: path of an HDF5 checkpoint, rewritten atomically after every frame interval
+        with the loop state, the neighbour list and the frames so far. If the file exists
+        when the run starts (same scene, t_end and n_frames), the run resumes from it and
+        ends bitwise equal to an uninterrupted run.
+
+    Returns:
+      A `Result`; on failure its frames end at the last good frame.
+
+    Raises:
+      ConfigError: bad input (before tracing).
+      SimulationError: the run failed and ``throw`` is True.
+    """
+    neighbors = neighbors or NeighborConfig()
+    validate(scene, t_end, n_frames, neighbors)
+    start = time.perf_counter()
+    model = scene.model
+    with CompileTimer() as timer:
+        sim = make_simulation(scene, neighbors)
+        state, params = sim.prepare(scene.state, scene.params)
+        carry = sim.init(state, params)
+        interval = float(t_end) / max(int(n_frames) - 1, 1)
+        dt_max = float(params.dt) if float(params.dt) > 0 else float(sim.dt_limit(carry, params))
+        dt, n_sub = steps_per_interval(interval, dt_max)
+        dt = float(dt)
+
+        store = FrameStore(t=[0.0], states=[[carry.state]], ok=[np.ones(1, bool)]) if n_frames > 1 else FrameStore()
+        targets = list(frame_targets(t_end, n_frames))
+        digest = checkpoint_lib.fingerprint(scene, t_end, n_frames) if checkpoint is not None else ""
+        if checkpoint is not None and os.path.exists(checkpoint):
+            carry, store = checkpoint_lib.load(checkpoint, digest, carry)
+            targets = targets[len(store.t) - (1 if n_frames > 1 else 0):]
+        observers = [store]
+        writer = None
+        if output is not None:
+            from jaxsph.io import TrajectoryWriter
+
+            writer = _Writer(TrajectoryWriter(output, state.kind, state.m, params, model, scene.meta.get("name", "")),
+                             sim, params)
+            for t, states in zip(store.t, store.states):
+                writer.append(t, states[0])
+            observers.append(writer)
+        if checkpoint is not None:
+            observers.append(checkpoint_lib.Checkpoint(checkpoint, digest, store))
+        if progress:
+            observers.append(ProgressBar(float(t_end), scene.meta.get("name", "simulate"),
+                                         initial=store.t[-1] if store.t else 0.0, steps_before=int(carry.step)))
+        group = Group(carry, params, jnp.asarray(dt, sim.dtype), jnp.int32(n_sub))
+        (carry,), n_regrow = drive(sim, [group], targets, observers)
+    wall = time.perf_counter() - start
+
+    status = decode_status(carry.status, carry.fail_step, carry.t, carry.fail_particle)
+    host = jax.device_get([s[0] for s in store.states])
+    empty = np.zeros((0,) + state.x.shape), np.zeros((0, state.n))
+    rho = np.stack([s.rho for s in host]) if host else empty[1]
+    frames = Frames(
+        t=np.asarray(store.t),
+        x=np.stack([s.x for s in host]) if host else empty[0],
+        v=np.stack([s.v for s in host]) if host else empty[0],
+        rho=rho,
+        p=sim.pressure(rho, params) if host else empty[1],
+    )
+    result = Result(
+        frames=frames, kind=np.asarray(state.kind), status=status, steps=int(carry.step), dt=dt,
+        wall_time=wall, compile_time=timer.total, compile_count=timer.count, neighbor_regrowths=n_regrow,
+        state=carry.state, params=params, scene=scene,
+    )
+    if writer is not None:
+        writer.writer.close(status=status.code, steps=result.steps, dt=dt, wall_time=wall)
+    if not status.ok and throw:
+        stable = float(sim.dt_limit(carry, params))
+        particle = status.particle
+        where = f"particle {particle} at x = {np.asarray(carry.state.x[particle])}" if particle >= 0 else "the whole system"
+        raise SimulationError(
+            f"simulation failed at step {status.step} (t = {status.time:.6g} s): {status.message}; "
+            f"first failing: {where}; dt used {dt:.4g} s, the stability limits allow {stable:.4g} s "
+            f"at the last good state",
+            status=status, step=status.step, time=status.time, particle=particle,
+            stable_dt=stable, result=result,
+        )
+    return result
+
+
+def rollout(
+    scene,
+    params: Params | None = None,
+    n_steps: int = 100,
+    save_every: int = 1,
+    *,
+    state: State | None = None,
+    checkpoint: bool = True,
+    neighbors: NeighborConfig | None = None,
+    capacity_factor: float = 2.0,
+) -> Trajectory:
+    """Fixed-step, differentiable run: ``n_steps`` steps, a frame every ``save_every`` steps.
+
+    A pure function of ``params`` and ``state`` (both may be traced): use it under `jax.grad`,
+    `jax.vmap` or `jax.jit`. The time step is ``params.dt`` where positive, else the stability
+    limit of the initial state (held constant and excluded from differentiation).
+
+    The neighbour list is allocated on the host from ``scene.state`` with ``capacity_factor``
+    times the occupancy found there, since no reallocation is possible inside a trace; an
+    overflow sets `StatusFlag.NEIGHBOR_OVERFLOW` in the returned status and freezes the state.
+
+    Memory: with ``checkpoint=True`` each block of ``save_every`` steps is wrapped in
+    `jax.checkpoint`, so the backward pass stores one state per frame and recomputes the steps
+    inside a block (about one extra forward pass) instead of storing every step.
+
+    Args:
+      scene: the `Scene` (its state seeds the neighbour list; its model is used).
+      params: `Params` to run with (default ``scene.params``).
+      n_steps: total steps, a multiple of ``save_every``.
+      save_every: steps between saved frames.
+      state: initial `State` (default ``scene.state``); must stay close to ``scene.state``.
+      checkpoint: rematerialise each block of steps in the backward pass.
+      neighbors: `NeighborConfig`.
+      capacity_factor: neighbour-capacity head-room over the occupancy of ``scene.state``.
+
+    Returns:
+      A `Trajectory` with frames at steps save_every, 2·save_every, ..., n_steps.
+
+    Raises:
+      ConfigError: bad input (before tracing).
+    """
+    neighbors = neighbors or NeighborConfig()
+    validate(scene, neighbors=neighbors)
+    n_steps = validate_count("n_steps", n_steps)
+    if isinstance(save_every, bool) or int(save_every) != save_every or save_every < 1 or n_steps % save_every:
+        raise ConfigError(f"save_every: must be a positive divisor of n_steps = {n_steps}, got {save_every!r}")
+    # The neighbour list is allocated from the scene's concrete state even when rollout is
+    # traced (under jit or grad), so that its capacity is a Python int.
+    with jax.ensure_compile_time_eval():
+        sim = make_simulation(scene, NeighborConfig(neighbors.skin, capacity_factor))
+        host_state, host_params = sim.prepare(scene.state, scene.params)
+        nbrs = sim.allocate(host_state.x)
+    params = host_params if params is None else params
+    params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype=sim.dtype), params)
+    if state is None:
+        state = host_state
+    else:  # the row blocks of the given kinds (none where they are traced)
+        sim = dataclasses.replace(sim, rows=row_blocks(sim.model, state.kind))
+    step = sim.step
+    carry = sim.init(state, params, nbrs, differentiable=True)
+    limit = dt_limit(sim.model)(carry, params)  # not the compiled rule: rollout may be traced
+    dt = jnp.where(params.dt > 0, params.dt, jax.lax.stop_gradient(limit))
+
+    def block(cr, _):
+        cr, _ = jax.lax.scan(lambda c, _: (step(c, params, dt), None), cr, None, length=save_every)
+        return cr, (cr.t, cr.state.x, cr.state.v, cr.state.rho)
+
+    if checkpoint:
+        block = jax.checkpoint(block)
+    carry, (t, x, v, rho) = jax.lax.scan(block, carry, None, length=n_steps // save_every)
+    return Trajectory(t=t, x=x, v=v, rho=rho, status=carry.status, final=carry.state)
+

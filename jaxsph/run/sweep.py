@@ -1,0 +1,230 @@
+"""Batched parameter sweeps: many members of one scene through one compiled program.
+
+``sweep(scene, t_end, n_frames=..., nu=[...], stiffness=[...])`` runs the grid (or, with
+``zip=True``, the paired values; or an explicit batched `Params`) with one program, compiled
+once whatever the number of members, through the same run driver as `simulate`
+(`run.driver.drive`), one group of carries per call of the chunk loop:
+
+- the members form groups of ``devices × vectorize`` (`run.program.Members`); each group is
+  one call of the compiled chunk loop, sharded over the local devices (``jax.sharding.Mesh``,
+  ``NamedSharding`` and ``jax.shard_map``; under ``jax.distributed`` the same code spans
+  hosts). On a device the ``vectorize`` members of a group advance as one vmapped loop (the
+  default on accelerators) or, with ``vectorize=1`` (the default on CPU), as the solo program;
+- every member has its own stable time step (viscous and acoustic limits move with ν and the
+  stiffness), lowered so that an integer number of its steps fills each frame interval, so
+  frames land on the same times for all members;
+- a member that fails freezes with its own status while the others go on (a vmapped loop
+  runs while any member has steps left, ``lax.psum`` over the members, and holds the ones
+  that are done);
+- the neighbour lists share one capacity; when any member's list overflows, all lists are
+  rebuilt with a larger capacity and the chunk is rerun from its start.
+"""
+
+from __future__ import annotations
+
+import builtins
+import dataclasses
+import itertools
+import math
+import time
+
+import jax
+import numpy as np
+
+from jaxsph.errors import ConfigError
+from jaxsph.model import Params
+from jaxsph.neighbors import NeighborConfig
+from jaxsph.results import Frames, SweepResult, decode_status
+from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, frame_times, steps_per_interval
+from jaxsph.run.program import Members, local_mesh, make_simulation
+from jaxsph.run.timing import CompileTimer
+from jaxsph.run.validate import validate
+
+__all__ = ["member_params", "sweep"]
+
+_zip = builtins.zip  # `sweep` takes a keyword argument named zip
+
+
+def _param_names():
+    return [f.name for f in dataclasses.fields(Params)]
+
+
+def member_params(base: Params, *, zip: bool = False, params: Params | None = None, **axes) -> Params:
+    """Batched `Params` (leaves with a leading member axis) for a grid or a zip of axes.
+
+    Args:
+      base: values of the leaves that are not swept.
+      zip: pair the axes element by element instead of taking their product.
+      params: an explicit batch (every leaf ``[B]`` or ``[B, ...]``), instead of axes.
+      **axes: Params leaf name -> 1-D sequence of values.
+
+    Raises:
+      ConfigError: unknown leaf names (listing the valid ones), empty or non-1-D axes,
+        unequal lengths under ``zip``, both ``params`` and axes, or neither.
+    """
+    names = _param_names()
+    if params is not None:
+        if axes:
+            raise ConfigError(f"sweep: give either params= or named axes, not both (got axes {sorted(axes)})")
+        leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(params)]
+        sizes = {a.shape[0] if a.ndim else None for a in leaves}
+        if None in sizes or len(sizes) != 1:
+            raise ConfigError(f"sweep: every leaf of params= needs the same leading member axis, got sizes {sizes}")
+        return jax.tree_util.tree_map(np.asarray, params)
+    if not axes:
+        raise ConfigError(f"sweep: name at least one Params leaf to sweep; valid names are {names}")
+    for name, values in axes.items():
+        if name not in names:
+            raise ConfigError(f"sweep: unknown Params leaf {name!r}; valid names are {names}")
+        arr = np.asarray(values, dtype=float)
+        if arr.ndim != 1 or arr.size == 0:
+            raise ConfigError(f"sweep: axis {name!r} must be a non-empty 1-D sequence, got shape {arr.shape}")
+        if name == "h" and np.ptp(arr) > 0:
+            raise ConfigError("sweep: all members must share h (it sets the neighbour list), got several values")
+    arrays = {k: np.asarray(v, dtype=float) for k, v in axes.items()}
+    if zip:
+        lengths = {k: len(v) for k, v in arrays.items()}
+        if len(set(lengths.values())) != 1:
+            raise ConfigError(f"sweep: zip=True needs axes of equal length, got {lengths}")
+        columns = arrays
+        count = next(iter(lengths.values()))
+    else:
+        grid = list(itertools.product(*arrays.values()))
+        columns = {k: np.array([g[i] for g in grid]) for i, k in enumerate(arrays)}
+        count = len(grid)
+    changes = {}
+    for name in names:
+        if name in columns:
+            changes[name] = columns[name]
+        else:
+            value = np.asarray(getattr(base, name))
+            changes[name] = np.broadcast_to(value, (count,) + value.shape).copy()
+    return Params(**changes)
+
+
+def _take(tree, index):
+    return jax.tree_util.tree_map(lambda a: a[index], tree)
+
+
+def sweep(
+    scene,
+    t_end: float,
+    *,
+    n_frames: int = 11,
+    zip: bool = False,
+    params: Params | None = None,
+    batch_size: int | None = None,
+    neighbors: NeighborConfig | None = None,
+    progress: bool = False,
+    vectorize: int | None = None,
+    **axes,
+) -> SweepResult:
+    """Run ``scene`` for every member of a parameter grid, as one vmapped compiled program.
+
+    Args:
+      scene: the `Scene`; its `Params` give the values of the leaves not swept.
+      t_end: final time (s); frames at k·t_end/(n_frames − 1) for every member.
+      n_frames: number of frames.
+      zip: pair the axes instead of taking their product.
+      params: an explicit batch of `Params` (leaves ``[B]``) instead of named axes.
+      batch_size: members per compiled batch (memory bound); default all at once. The batch
+        is padded to a multiple of the local device count.
+      neighbors: `NeighborConfig`.
+      progress: show a tqdm bar over simulated time for each batch.
+      vectorize: members advanced together as one vmapped loop on each device. Default: 1 on
+        CPU (each member runs the solo program in turn, inside the one compiled sweep; on a
+        CPU one member's step already fills the cores) and all of a device's members on
+        accelerators. Batches are padded to a multiple of devices × vectorize.
+      **axes: Params leaf name -> values, e.g. ``nu=np.geomspace(1e-4, 1e-2, 8)``.
+
+    Returns:
+      A `SweepResult`; nothing raises for a failed member, its `Status` says what happened.
+
+    Raises:
+      ConfigError: bad axes or any member's parameters invalid (before tracing).
+    """
+    neighbors = neighbors or NeighborConfig()
+    batch = member_params(scene.params, zip=zip, params=params, **axes)
+    count = int(np.asarray(batch.h).shape[0])
+    for i in range(count):
+        validate(scene.replace(params=_take(batch, i)), t_end, n_frames, neighbors)
+    if np.ptp(np.asarray(batch.h)) > 0:
+        raise ConfigError("sweep: all members must share h (it sets the neighbour list)")
+    if batch_size is not None and (int(batch_size) != batch_size or batch_size < 1):
+        raise ConfigError(f"sweep: batch_size must be an integer >= 1, got {batch_size!r}")
+    if vectorize is not None and (isinstance(vectorize, bool) or int(vectorize) != vectorize or vectorize < 1):
+        raise ConfigError(f"sweep: vectorize must be an integer >= 1, got {vectorize!r}")
+
+    start = time.perf_counter()
+    mesh = local_mesh()
+    n_dev = 1 if mesh is None else mesh.devices.size
+    size = count if batch_size is None else min(int(batch_size), count)
+    if vectorize is None:
+        width = 1 if jax.default_backend() == "cpu" else math.ceil(size / n_dev)
+    else:
+        width = min(int(vectorize), math.ceil(size / n_dev))
+    members = Members(width, mesh)
+    group = members.group
+    size = group * math.ceil(size / group)
+    interval = float(t_end) / max(int(n_frames) - 1, 1)
+    n_times = len(frame_times(t_end, n_frames))
+
+    with CompileTimer() as timer:
+        sim = make_simulation(scene.replace(params=_take(batch, 0)), neighbors, members=members)
+        state0, _ = sim.prepare(scene.state, scene.params)
+        nbrs0 = sim.allocate(state0.x)
+        host_batch = jax.tree_util.tree_map(lambda a: np.asarray(a, dtype=sim.dtype), batch)
+        frames_x, frames_v, frames_rho, valid_all, statuses, steps_all, dts = [], [], [], [], [], [], []
+        regrowths = 0
+        n_batches = math.ceil(count / size)
+        for b0 in range(0, count, size):
+            kept = list(range(b0, min(b0 + size, count)))
+            rows = np.asarray(kept + [kept[-1]] * (size - len(kept)))
+            groups = []
+            for g0 in range(0, size, group):
+                pg = members.shard(_take(host_batch, rows[g0:g0 + group]))
+                groups.append(Group(sim.init(state0, pg, nbrs0), pg, None, None))
+            given = np.asarray(batch.dt, float)[rows]
+            limits = np.concatenate([np.asarray(sim.dt_limit(g.carry, g.params)) for g in groups])
+            dt, n_sub = steps_per_interval(interval, np.where(given > 0, given, limits))
+            for k, g in enumerate(groups):
+                part = slice(k * group, (k + 1) * group)
+                g.dt, g.n_steps = members.shard((dt[part].astype(sim.dtype), n_sub[part]))
+
+            store = FrameStore()
+            if n_frames > 1:
+                store.frame(0.0, [g.carry for g in groups], np.ones(size, bool))
+            observers = [store]
+            if progress:
+                observers.append(ProgressBar(float(t_end), f"sweep {b0 // size + 1}/{n_batches}"))
+            carries, grown = drive(sim, groups, frame_targets(t_end, n_frames), observers)
+            regrowths += grown
+            # Frames after every member failed repeat the frozen (last good) states.
+            while len(store.states) < n_times:
+                store.states.append([c.state for c in carries])
+                store.ok.append(np.zeros(size, bool))
+            keep = len(kept)
+            host = jax.device_get(store.states)
+
+            def stacked(field, host=host, keep=keep):
+                return np.stack([np.concatenate([getattr(s, field) for s in frame])[:keep] for frame in host], axis=1)
+
+            frames_x.append(stacked("x"))
+            frames_v.append(stacked("v"))
+            frames_rho.append(stacked("rho"))
+            valid_all.append(np.stack(store.ok, axis=1)[:keep])
+            final = jax.device_get([(c.status, c.fail_step, c.t, c.fail_particle, c.step) for c in carries])
+            code, fail_step, t_fail, particle, steps = (np.concatenate(col)[:keep] for col in _zip(*final))
+            statuses.extend(decode_status(*member) for member in _zip(code, fail_step, t_fail, particle))
+            steps_all.append(steps)
+            dts.append(dt[:keep])
+        rho = np.concatenate(frames_rho)
+        p = sim.pressure(rho, host_batch)
+    frames = Frames(t=frame_times(t_end, n_frames), x=np.concatenate(frames_x),
+                    v=np.concatenate(frames_v), rho=rho, p=p)
+    return SweepResult(
+        frames=frames, valid=np.concatenate(valid_all), params=host_batch, status=statuses,
+        steps=np.concatenate(steps_all), dt=np.concatenate(dts), wall_time=time.perf_counter() - start,
+        compile_time=timer.total, compile_count=timer.count, neighbor_regrowths=regrowths,
+        kind=np.asarray(scene.state.kind),
+    )

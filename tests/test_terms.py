@@ -1,0 +1,82 @@
+"""The term registries: a viscosity form added from outside the library runs through
+`simulate` (the contract of `jaxsph.terms`), the Model's options are the registries' keys,
+and a registry refuses a silent overwrite."""
+
+import numpy as np
+import pytest
+
+import jaxsph as js
+
+
+def _morris_again(ctx):
+    """Morris et al.'s viscosity, written against the term contract in a few lines."""
+    b = ctx.block
+    return js.forces.morris_pairs(b.pairs, b.f_ab, ctx.m, ctx.rho, ctx.v_viscous, ctx.params)
+
+
+def _damping(ctx):
+    """A toy form: −ν/h² Σ_b (m_b/ρ_b) W_ab v_ab (relaxes velocity differences)."""
+    b = ctx.block
+    weight = js.neighbors.gather(ctx.m / ctx.rho, b.pairs.idx) * b.w
+    v_ab = js.neighbors.pair_difference(ctx.v_viscous, b.pairs)
+    return -(ctx.params.nu / ctx.params.h**2) * weight[:, None, :] * v_ab
+
+
+def test_a_viscosity_registered_outside_the_library_runs_through_simulate(monkeypatch, tgv_small):
+    monkeypatch.setitem(js.terms.VISCOSITY, "morris_again",
+                        js.terms.Viscosity(_morris_again, physical=True, row_block=True))
+    sc = tgv_small.replace(model=tgv_small.model.replace(viscosity="morris"))
+    reference = js.simulate(sc, t_end=0.02, n_frames=3)
+    again = js.simulate(sc.replace(model=sc.model.replace(viscosity="morris_again")), t_end=0.02, n_frames=3)
+    assert again.status.ok and again.steps == reference.steps and again.dt == reference.dt
+    np.testing.assert_array_equal(again.frames.v, reference.frames.v)
+    np.testing.assert_array_equal(again.frames.x, reference.frames.x)
+
+
+def test_a_toy_viscosity_term_changes_the_run_and_keeps_the_momentum(monkeypatch, tgv_small):
+    """A new form (W-weighted velocity relaxation, needs W) is one function and one entry;
+    it is antisymmetric in a and b, so it conserves momentum, and it damps the flow."""
+    monkeypatch.setitem(js.terms.VISCOSITY, "damping", js.terms.Viscosity(_damping, needs_w=True))
+    sc = tgv_small.replace(model=tgv_small.model.replace(viscosity="damping"))
+    res = js.simulate(sc, t_end=0.02, n_frames=3)
+    plain = js.simulate(sc.replace(model=sc.model.replace(viscosity="none")), t_end=0.02, n_frames=3)
+    assert res.status.ok
+    m = np.asarray(sc.state.m)[:, None]
+    momentum = np.sum(m * res.frames.v[-1], axis=0)
+    assert np.all(np.abs(momentum) <= 1e-10 * np.sum(m * np.abs(res.frames.v[-1]), axis=0))
+    energy = [0.5 * np.sum(m * r.frames.v[-1] ** 2) for r in (res, plain)]
+    assert energy[0] < energy[1]
+
+
+def test_model_options_are_the_registry_keys(monkeypatch):
+    with pytest.raises(js.ConfigError, match=r"Model.viscosity: unknown option 'mine'; valid options are \["):
+        js.Model(viscosity="mine")
+    monkeypatch.setitem(js.terms.VISCOSITY, "mine", js.terms.Viscosity(_morris_again))
+    assert js.Model(viscosity="mine").viscosity == "mine"
+    for family, option in ((js.terms.DENSITY, "density"), (js.terms.VISCOSITY, "viscosity"),
+                           (js.terms.SURFACE_TENSION, "surface_tension"), (js.terms.WALLS, "walls")):
+        for name in family:
+            assert getattr(js.Model(**{option: name}), option) == name
+
+
+def test_the_viscous_time_step_limit_belongs_to_the_physical_forms(tgv_small):
+    sc = tgv_small.replace(params=tgv_small.params.replace(nu=10.0))
+    physical = js.make_simulation(sc.replace(model=sc.model.replace(viscosity="morris")))
+    artificial = js.make_simulation(sc.replace(model=sc.model.replace(viscosity="monaghan")))
+    limits = []
+    for sim in (physical, artificial):
+        state, params = sim.prepare(sc.state, sc.params)
+        limits.append(float(sim.dt_limit(sim.init(state, params), params)))
+    h = float(sc.params.h)
+    assert limits[0] == pytest.approx(float(sc.params.cfl_viscous) * h * h / 10.0, rel=1e-12)
+    assert limits[1] > 10 * limits[0]
+
+
+def test_a_registry_refuses_a_silent_overwrite(monkeypatch):
+    monkeypatch.setitem(js.terms.VISCOSITY, "mine", js.terms.Viscosity(_morris_again))
+    with pytest.raises(js.ConfigError, match="'mine' is registered already"):
+        js.terms.VISCOSITY.register("mine", js.terms.Viscosity(_damping))
+    js.terms.VISCOSITY.register("mine", js.terms.Viscosity(_damping), replace=True)
+    assert js.terms.VISCOSITY["mine"].pairs is _damping
+    with pytest.raises(js.ConfigError, match="non-empty string"):
+        js.terms.VISCOSITY.register("", js.terms.Viscosity(_damping))
