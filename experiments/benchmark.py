@@ -191,14 +191,52 @@ def bench_dam_break_3d(n_per_a=40, n_steps=40):
 PARTS = ("taylor_green", "sweep", "memory", "dam_break")
 
 
+def _memory(row) -> str:
+    return f"{row['peak_rss_bytes'] / 2**30:.2f} GiB ({row['peak_rss_bytes'] / row['particles'] / 1e3:.1f} kB/particle)"
+
+
+def table(data) -> str:
+    """The README's speed table (Markdown) from one benchmark.json."""
+    info = data["info"]
+    rows = ["| case | particles | M particle-steps/s | wall time | compiling | peak memory |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    for r in data.get("taylor_green", []):
+        rows.append(f"| Taylor–Green 2D, seed physics, nx = {r['nx']}, {r['dtype']} | {r['particles']:,} | "
+                    f"{r['particle_steps_per_s'] / 1e6:.2f} | warm run | {r['compile_time_s']:.1f} s | – |")
+    for r in data.get("sweep", []):
+        width = "" if r["vectorize"] == "default" else f", vectorize = {r['vectorize']}"
+        rows.append(f"| sweep of {r['members']} Taylor–Green members (nx = {r['nx']}{width}), per member | "
+                    f"{r['particles']:,} | {r['member_particle_steps_per_s'] / 1e6:.2f} (solo runs "
+                    f"{r['solo_particle_steps_per_s'] / 1e6:.2f}) | warm run | {r['compile_time_s']:.1f} s | – |")
+    for r in data.get("dam_break", []):
+        if "T_end" in r:
+            setting = "defaults" if r["cfl"] == 0.125 and r["skin"] == 0.4 else f"cfl {r['cfl']}, skin {r['skin']} h"
+            runs = ", ".join(f"{w:.1f}" for w in r["wall_time_s_runs"])
+            rows.append(f"| dam break 2D, dx = a/{round(1 / r['dx_over_a'])}, to T = {r['T_end']:g}, {setting} | "
+                        f"{r['particles']:,} | {r['particle_steps_per_s'] / 1e6:.2f} | {r['wall_time_s']:.1f} s "
+                        f"(median of {runs} s, fresh processes) | {r['compile_time_s']:.1f} s | "
+                        f"{_memory(r)} |")
+        else:
+            rows.append(f"| dam break 3D, dx = a/{round(1 / r['dx_over_a'])}, cubic spline | {r['particles']:,} | "
+                        f"{r['particle_steps_per_s'] / 1e6:.2f} | – | – | {_memory(r)} |")
+    head = (f"`python experiments/benchmark.py` on {info['cpus']} CPU cores ({info['machine']}, JAX {info['jax']}, "
+            f"backend {info['backend']}), one run, written to `experiments/results/benchmark.json`:")
+    return head + "\n\n" + "\n".join(rows)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes only")
     parser.add_argument("--only", nargs="*", choices=PARTS, help="run these parts; keep the others' stored results")
     parser.add_argument("--out", default=os.path.join(RESULTS, "benchmark.json"))
+    parser.add_argument("--table", action="store_true", help="print the README's table from the stored results")
     parser.add_argument("--dam-break-3d", type=int, metavar="N", help=argparse.SUPPRESS)
     parser.add_argument("--dam-break-2d", nargs=3, metavar=("N", "CFL", "SKIN"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.table:
+        with open(args.out) as f:
+            print(table(json.load(f)))
+        return
     if args.dam_break_3d:
         print(json.dumps(bench_dam_break_3d(args.dam_break_3d)))
         return

@@ -7,10 +7,18 @@
     jaxsph render runs/dam_break --field pressure
 
 ``--set key=value`` sets a scene argument (``nx``, ``dx``, ``reynolds``, ...), a `Params` leaf
-(``nu``, ``alpha``, ``dt``, ...) or a `Model` field (``kernel``, ``viscosity``, ...), in that
-order of precedence; values are Python literals (numbers, strings, True/False). A run writes
-``trajectory.h5``, a ParaView series ``vtu/frame.pvd``, PNG snapshots and ``movie.mp4`` to the
-output folder and prints a one-line summary. Bad arguments exit with status 2 and a message.
+(``nu``, ``alpha``, ``dt``, ...) or a `Model` field (``kernel``, ``viscosity``, ...); a scene
+argument wins over a leaf of the same name, and a name that is both a `Params` leaf and a
+`Model` field (``gravity``) must say which with ``params.`` or ``model.``
+(``--set model.gravity=False``, ``--set params.gravity=[0,-9.81]``). Values are Python literals
+(numbers, strings, True/False, lists; also inf and nan). A run writes ``trajectory.h5``, a
+ParaView series ``vtu/frame.pvd``, PNG snapshots and ``movie.mp4`` to the output folder and
+prints a one-line summary. A folder that holds an earlier run is refused unless
+``--overwrite`` (which removes that run's files first) or ``--checkpoint`` resumes it.
+
+Exit status: 0 for a run that ended ok, 1 for a run that failed (its message is printed and
+kept in ``trajectory.h5``), 2 for bad arguments (one ``jaxsph: error:`` line), 130 after Ctrl-C
+(one line saying where the run stopped and how to resume it).
 """
 
 from __future__ import annotations
@@ -18,8 +26,11 @@ from __future__ import annotations
 import argparse
 import ast
 import dataclasses
+import glob
 import inspect
+import math
 import os
+import shutil
 import sys
 import time
 
@@ -49,6 +60,10 @@ class UsageError(Exception):
     """A bad command-line argument (exit status 2)."""
 
 
+class Interrupted(Exception):
+    """Ctrl-C during a run (exit status 130); the message says where it stopped."""
+
+
 def _factory(name):
     import jaxsph as js
 
@@ -61,7 +76,12 @@ def _parse_value(text):
     try:
         return ast.literal_eval(text)
     except (ValueError, SyntaxError):
+        pass
+    try:
+        value = float(text)  # inf, -inf, nan
+    except ValueError:
         return text
+    return value if not math.isfinite(value) else text
 
 
 def _build_scene(name, settings):
@@ -72,25 +92,36 @@ def _build_scene(name, settings):
     param_fields = {f.name for f in dataclasses.fields(js.Params)}
     model_fields = {f.name for f in dataclasses.fields(js.Model)}
     kwargs, params, model = {}, {}, {}
+    targets = {"scene": (scene_args, kwargs), "params": (param_fields, params), "model": (model_fields, model)}
     for item in settings:
         if "=" not in item:
             raise UsageError(f"--set {item!r}: expected key=value")
         key, text = item.split("=", 1)
         key, value = key.strip(), _parse_value(text.strip())
-        if key == "dtype":
-            value = {"float32": np.float32, "float64": np.float64}.get(value)
-            if value is None:
-                raise UsageError(f"--set dtype={text}: dtype must be float32 or float64")
-        if key in scene_args:
-            kwargs[key] = value
+        prefix, _, bare = key.rpartition(".")
+        if prefix:
+            if prefix not in targets:
+                raise UsageError(f"--set {key}: the prefix must be scene., params. or model., got {prefix!r}")
+            fields, where = targets[prefix]
+            if bare not in fields:
+                raise UsageError(f"--set {key}: {bare!r} is not a {prefix} key; valid keys are {', '.join(sorted(fields))}")
+        elif key in scene_args:
+            bare, where = key, kwargs
+        elif key in param_fields and key in model_fields:
+            raise UsageError(f"--set {key}: both a Params leaf and a Model field; write params.{key}= or model.{key}=")
         elif key in param_fields:
-            params[key] = value
+            bare, where = key, params
         elif key in model_fields:
-            model[key] = value
+            bare, where = key, model
         else:
             valid = sorted(scene_args | param_fields | model_fields)
             raise UsageError(f"--set {key}: unknown key for scene {name!r}; valid keys are {', '.join(valid)}")
-    if "dtype" in kwargs and kwargs["dtype"] is np.float64:
+        if where is kwargs and bare == "dtype":
+            value = {"float32": np.float32, "float64": np.float64}.get(value)
+            if value is None:
+                raise UsageError(f"--set dtype={text}: dtype must be float32 or float64")
+        where[bare] = value
+    if kwargs.get("dtype") is np.float64:
         import jax
 
         jax.config.update("jax_enable_x64", True)
@@ -100,38 +131,106 @@ def _build_scene(name, settings):
             scene = scene.replace(model=scene.model.replace(**model))
         if params:
             scene = scene.replace(params=scene.params.replace(**params))
-    except js.ConfigError as err:
+            js.validate(scene)
+    except (js.ConfigError, TypeError) as err:
         raise UsageError(str(err)) from None
-    except TypeError as err:
-        raise UsageError(f"--set: {err}") from None
     return scene
+
+
+# The files a run writes into its folder (what --overwrite removes).
+_RUN_FILES = ("trajectory.h5", "checkpoint.h5", "movie.mp4", "frame_*.png", ".tmp-*", "vtu")
+
+
+def _run_files(out):
+    return sorted(p for pattern in _RUN_FILES for p in glob.glob(os.path.join(out, pattern)))
+
+
+def _prepare_out(out, args):
+    """Check the output folder before the run: creatable, writable, not holding an earlier run
+    unless --overwrite (its files are removed) or a checkpoint is resumed."""
+    from jaxsph.errors import ConfigError
+    from jaxsph.run.validate import ensure_folder
+
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise UsageError(f"--out {out}: exists and is not a folder")
+    try:
+        ensure_folder(f"--out {out}", out, "the folder")
+    except ConfigError as err:
+        raise UsageError(str(err)) from None
+    earlier = _run_files(out)
+    resuming = args.checkpoint and os.path.exists(os.path.join(out, "checkpoint.h5"))
+    if args.overwrite:
+        for path in earlier:
+            shutil.rmtree(path) if os.path.isdir(path) else os.remove(path)
+    elif earlier and not resuming:
+        raise UsageError(f"--out {out}: holds an earlier run ({os.path.basename(earlier[0])}, ...); pass --overwrite "
+                         "to replace it, or another --out")
+
+
+def _check_field(field):
+    from jaxsph.viz import FIELDS
+
+    if field not in FIELDS:
+        raise UsageError(f"--field {field}: unknown field; valid fields are {', '.join(FIELDS)}")
+
+
+def _interrupted(out, checkpointed):
+    """The one line printed after Ctrl-C."""
+    path = os.path.join(out, "checkpoint.h5")
+    if checkpointed and os.path.exists(path):
+        try:
+            import h5py
+
+            with h5py.File(path, "r") as f:
+                t = float(f["frames/t"][-1])
+            where = f"the checkpoint holds t = {t:.4g} s"
+        except (OSError, KeyError, IndexError):
+            where = "the checkpoint is unreadable"
+        return f"jaxsph: interrupted; {where}; run the same command again to resume"
+    return "jaxsph: interrupted; nothing was kept (the trajectory is published only at the end); add --checkpoint to make a run resumable"
 
 
 def _run(args):
     import jaxsph as js
     from jaxsph import io, viz
 
+    _check_field(args.field)
+    if args.frames is not None and args.frames < 1:
+        raise UsageError(f"--frames {args.frames}: must be an integer >= 1")
     scene = _build_scene(args.scene, args.set or [])
     t_default, frames_default = SCENES[args.scene]
     t_end = args.t_end if args.t_end is not None else t_default(scene)
-    n_frames = args.frames or frames_default
+    n_frames = args.frames if args.frames is not None else frames_default
     out = args.out or os.path.join("runs", args.scene)
-    os.makedirs(out, exist_ok=True)
-    start = time.perf_counter()
     try:
-        res = js.simulate(scene, t_end=t_end, n_frames=n_frames, throw=False, progress=not args.quiet,
+        js.validate(scene, t_end, n_frames)
+    except js.ConfigError as err:
+        raise UsageError(str(err)) from None
+    _prepare_out(out, args)
+    start = time.perf_counter()
+    failure = None
+    try:
+        res = js.simulate(scene, t_end=t_end, n_frames=n_frames, progress=not args.quiet,
                           output=os.path.join(out, "trajectory.h5"),
                           checkpoint=os.path.join(out, "checkpoint.h5") if args.checkpoint else None)
     except js.ConfigError as err:
         raise UsageError(str(err)) from None
+    except js.SimulationError as err:
+        failure, res = err, err.result
+    except KeyboardInterrupt:
+        raise Interrupted(_interrupted(out, args.checkpoint)) from None
     files = [os.path.join(out, "trajectory.h5")]
-    if not args.no_files:
-        files.append(io.write_vtu_series(os.path.join(out, "vtu"), res))
-    if not args.no_render:
-        files += viz.render_result(out, res, field=args.field)
-        files.append(viz.animate(os.path.join(out, "movie.mp4"), res, field=args.field))
+    if len(res.frames.t):
+        if not args.no_files:
+            files.append(io.write_vtu_series(os.path.join(out, "vtu"), res))
+        if not args.no_render:
+            files += viz.render_result(out, res, field=args.field)
+            files.append(viz.animate(os.path.join(out, "movie.mp4"), res, field=args.field))
     wall = time.perf_counter() - start
-    print(f"{args.scene}: {res.status.message}; {res.steps} steps of dt = {res.dt:.3g} s to t = {res.frames.t[-1]:.4g} s, "
+    if failure is not None:
+        print(f"{args.scene}: {failure}", file=sys.stderr)
+    t_last = res.frames.t[-1] if len(res.frames.t) else 0.0
+    print(f"{args.scene}: {res.status.message}; {res.steps} steps of dt = {res.dt:.3g} s to t = {t_last:.4g} s, "
           f"{scene.state.n} particles, {wall:.1f} s wall ({res.compile_time:.1f} s compiling); files in {out}")
     return 0 if res.status.ok else 1
 
@@ -150,18 +249,31 @@ def _list(args):
 def _render(args):
     from jaxsph import io, viz
 
+    _check_field(args.field)
     path = os.path.join(args.folder, "trajectory.h5")
     if not os.path.exists(path):
         raise UsageError(f"render: no trajectory.h5 in {args.folder!r}")
-    res = io.load_result(path)
+    try:
+        res = io.load_result(path)
+    except ValueError as err:  # ConfigError: not a readable trajectory
+        raise UsageError(f"render: {err}") from None
+    if not len(res.frames.t):
+        raise UsageError(f"render: {path!r} holds no frame")
     paths = viz.render_result(args.folder, res, field=args.field)
     paths.append(viz.animate(os.path.join(args.folder, "movie.mp4"), res, field=args.field))
     print(f"rendered {len(paths)} files in {args.folder}")
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors as one `UsageError` line (exit status 2)."""
+
+    def error(self, message):
+        raise UsageError(message)
+
+
 def _parser():
-    parser = argparse.ArgumentParser(prog="jaxsph", description="weakly compressible SPH in JAX")
+    parser = _Parser(prog="jaxsph", description="weakly compressible SPH in JAX")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run a scene and write its files")
     run.add_argument("scene", help="scene name (see 'jaxsph list')")
@@ -171,6 +283,7 @@ def _parser():
     run.add_argument("--out", help="output folder (default runs/SCENE)")
     run.add_argument("--field", default="speed", help="field to colour by: speed, pressure, density, vx, vy, vz")
     run.add_argument("--checkpoint", action="store_true", help="checkpoint every frame; rerun to resume")
+    run.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out (its files are removed)")
     run.add_argument("--no-render", action="store_true", help="skip PNG snapshots and the movie")
     run.add_argument("--no-files", action="store_true", help="skip the VTU series")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -182,14 +295,19 @@ def _parser():
 
 
 def main(argv=None) -> int:
-    parser = _parser()
-    args = parser.parse_args(argv)
-    handler = {"run": _run, "list": _list, "render": _render}[args.command]
     try:
+        args = _parser().parse_args(argv)
+        handler = {"run": _run, "list": _list, "render": _render}[args.command]
         return handler(args)
     except UsageError as err:
         print(f"jaxsph: error: {err}", file=sys.stderr)
         return 2
+    except Interrupted as err:
+        print(str(err), file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("jaxsph: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -5,9 +5,11 @@ Every file is written to a temporary name beside its target and renamed onto it 
 one. HDF5 uses h5py and VTU uses meshio (the ``io`` extra: ``pip install -e ".[io]"``).
 
 HDF5 layout (one file per run): datasets ``t [F]``, ``x, v [F, n, d]``, ``rho, p [F, n]``
-(resizable along F, appended frame by frame), ``kind [n]``, ``m [n]``; group ``params`` with
-one dataset per `Params` leaf; attributes ``model`` (JSON of the `Model`), ``scene``,
-``status``, ``steps``, ``dt``, ``wall_time``.
+(resizable along F, appended frame by frame), ``kind [n]``, ``m [n]``, each with a ``units``
+attribute (`UNITS`; ``kind`` a ``legend``); group ``params`` with one dataset per `Params`
+leaf; attributes ``model`` (JSON of the `Model`), ``scene``, ``jaxsph_version``,
+``kind_legend``, ``units``, ``status``, ``steps``, ``dt``, ``wall_time``, and for a failed run
+``message``, ``fail_step``, ``fail_time``, ``fail_particle``, ``stable_dt``.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import tempfile
 
 import numpy as np
 
+from jaxsph.errors import ConfigError
 from jaxsph.model import Model, Params, State
 from jaxsph.results import Frames, Result
 from jaxsph.status import Status
@@ -31,10 +34,22 @@ __all__ = [
     "model_from_json",
     "model_to_json",
     "read_vtu",
+    "remove_stale_temporaries",
     "save_result",
     "write_rows",
     "write_vtu_series",
 ]
+
+
+def _temporary_prefix(path) -> str:
+    return f".tmp-{os.path.basename(path)}-"
+
+
+def _file_mode() -> int:
+    """The mode a new file gets under the process's umask (0644 under umask 022)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
 
 
 @contextlib.contextmanager
@@ -43,20 +58,38 @@ def atomic_path(path):
 
     The rename is atomic on POSIX file systems, so readers see the old file or the new one,
     never a partial write; on an exception the temporary file is removed and ``path`` is
-    untouched.
+    untouched. The file is published with the mode the umask gives a new file. The temporary
+    name is ``.tmp-<name>-<random>``, so `remove_stale_temporaries` finds what a killed
+    process left.
     """
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.splitext(path)[1])
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=_temporary_prefix(path), suffix=os.path.splitext(path)[1])
     os.close(fd)
     try:
         yield tmp
+        os.chmod(tmp, _file_mode())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp)
         raise
+
+
+def remove_stale_temporaries(path) -> list[str]:
+    """Remove the temporary files of `atomic_path` for ``path`` that a killed process left
+    beside it; returns their paths."""
+    folder = os.path.dirname(os.path.abspath(os.fspath(path)))
+    prefix = _temporary_prefix(os.fspath(path))
+    removed = []
+    if os.path.isdir(folder):
+        for name in os.listdir(folder):
+            if name.startswith(prefix):
+                with contextlib.suppress(FileNotFoundError):
+                    os.remove(os.path.join(folder, name))
+                    removed.append(os.path.join(folder, name))
+    return removed
 
 
 def write_rows(path, rows):
@@ -69,6 +102,20 @@ def write_rows(path, rows):
         w.writeheader()
         for r in rows:
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+
+
+# What the HDF5 datasets hold (SI units) and what the particle kinds mean.
+UNITS = {"t": "s", "x": "m", "v": "m/s", "rho": "kg/m^d (d the dimension)", "p": "Pa", "m": "kg"}
+KIND_LEGEND = {"0": "FLUID", "1": "WALL", "2": "PAD"}
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("jaxsph")
+    except PackageNotFoundError:  # pragma: no cover - a source tree that was not installed
+        return "unknown"
 
 
 def _h5py():
@@ -125,6 +172,11 @@ class TrajectoryWriter:
         _write_params(self._file.create_group("params"), params)
         self._file.attrs["model"] = model_to_json(model)
         self._file.attrs["scene"] = scene_name
+        self._file.attrs["jaxsph_version"] = _version()
+        self._file.attrs["kind_legend"] = json.dumps(KIND_LEGEND)
+        self._file.attrs["units"] = json.dumps(UNITS)
+        self._file["kind"].attrs["legend"] = json.dumps(KIND_LEGEND)
+        self._file["m"].attrs["units"] = UNITS["m"]
         self._n = len(np.asarray(kind))
         self._count = 0
 
@@ -139,6 +191,8 @@ class TrajectoryWriter:
             f.create_dataset("v", shape=(0, self._n, d), maxshape=(None, self._n, d), dtype=v.dtype, chunks=(1, self._n, d))
             f.create_dataset("rho", shape=(0, self._n), maxshape=(None, self._n), dtype=rho.dtype, chunks=(1, self._n))
             f.create_dataset("p", shape=(0, self._n), maxshape=(None, self._n), dtype=p.dtype, chunks=(1, self._n))
+            for name in ("t", "x", "v", "rho", "p"):
+                f[name].attrs["units"] = UNITS[name]
         k = self._count
         for name, value in (("t", np.asarray(t, float)), ("x", x), ("v", v), ("rho", rho), ("p", p)):
             ds = self._file[name]
@@ -147,11 +201,13 @@ class TrajectoryWriter:
         self._count += 1
         self._file.flush()
 
-    def close(self, status: int = 0, steps: int = 0, dt: float = 0.0, wall_time: float = 0.0):
-        """Write the run's attributes and publish the file at its path."""
+    def close(self, status: int = 0, steps: int = 0, dt: float = 0.0, wall_time: float = 0.0, **extra):
+        """Write the run's attributes (``extra``: more of them, e.g. a failure's ``message``,
+        ``fail_step``, ``fail_time``, ``fail_particle``, ``stable_dt``) and publish the file."""
         if self._file is None:
             return
         self._file.attrs.update(status=int(status), steps=int(steps), dt=float(dt), wall_time=float(wall_time))
+        self._file.attrs.update(extra)
         self._file.close()
         self._file = None
         self._ctx.__exit__(None, None, None)
@@ -194,14 +250,19 @@ def _model_of(result):
 def load_result(path):
     """Read an HDF5 trajectory back as a `Result` (``scene`` is None; ``state`` the last frame)."""
     h5py = _h5py()
-    with h5py.File(os.fspath(path), "r") as f:
-        frames = Frames(t=f["t"][()], x=f["x"][()], v=f["v"][()], rho=f["rho"][()], p=f["p"][()])
-        kind, m = f["kind"][()], f["m"][()]
-        params = _read_params(f["params"])
-        attrs = dict(f.attrs)
+    try:
+        with h5py.File(os.fspath(path), "r") as f:
+            frames = Frames(t=f["t"][()], x=f["x"][()], v=f["v"][()], rho=f["rho"][()], p=f["p"][()])
+            kind, m = f["kind"][()], f["m"][()]
+            params = _read_params(f["params"])
+            attrs = dict(f.attrs)
+    except (OSError, KeyError) as err:
+        raise ConfigError(f"{os.fspath(path)!r} is not a readable jaxsph trajectory: {err}") from None
     state = State(x=frames.x[-1], v=frames.v[-1], rho=frames.rho[-1], m=m, kind=kind) if len(frames.t) else None
     return Result(
-        frames=frames, kind=kind, status=Status(code=int(attrs.get("status", 0)), step=-1, time=float("nan"), particle=-1),
+        frames=frames, kind=kind, status=Status(code=int(attrs.get("status", 0)), step=int(attrs.get("fail_step", -1)),
+                                        time=float(attrs.get("fail_time", float("nan"))),
+                                        particle=int(attrs.get("fail_particle", -1))),
         steps=int(attrs.get("steps", 0)), dt=float(attrs.get("dt", 0.0)), wall_time=float(attrs.get("wall_time", 0.0)),
         compile_time=0.0, compile_count=0, neighbor_regrowths=0, state=state, params=params, scene=None,
     )

@@ -22,6 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import partition, space
 
+from jaxsph.errors import ConfigError
+
 __all__ = [
     "NeighborConfig",
     "NeighborFn",
@@ -120,6 +122,14 @@ class NeighborConfig:
 
     skin: float = 0.4
     capacity_multiplier: float = 1.25
+
+    def __post_init__(self):
+        for name, lower, upper in (("skin", 0.0, 2.0), ("capacity_multiplier", 1.0, 100.0)):
+            value = getattr(self, name)
+            ok = (not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.integer, np.floating))
+                  and np.isfinite(value) and lower <= value <= upper)
+            if not ok:
+                raise ConfigError(f"NeighborConfig.{name}: must be a number in [{lower:g}, {upper:g}], got {value!r}")
 
 
 class NeighborFn:

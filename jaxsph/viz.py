@@ -10,10 +10,12 @@ colour field c(x) = Σ_f (m_f/ρ_f) W(x − x_f), sampled on a grid by SPH inter
 from __future__ import annotations
 
 import os
+import warnings
 
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsph.errors import ConfigError
 from jaxsph.interpolate import interpolate
 from jaxsph.io import atomic_path
 from jaxsph.kernels import get_kernel
@@ -55,7 +57,7 @@ def field_values(frames, k, field: str):
     axes = {"vx": 0, "vy": 1, "vz": 2}
     if field in axes and axes[field] < frames.v.shape[2]:
         return np.asarray(frames.v[k][:, axes[field]])
-    raise ValueError(f"field: unknown field {field!r}; valid fields are {list(FIELDS)}")
+    raise ConfigError(f"field: unknown field {field!r}; valid fields are {list(FIELDS)}")
 
 
 def _spacing(x, sample: int = 256):
@@ -135,7 +137,11 @@ def animate(path, result, field: str = "speed", fps: int = 15, size_px=(800, 600
     all_values = np.concatenate([field_values(f, k, field)[fluid] for k in range(len(f.t))])
     vrange = (float(np.nanmin(all_values)), float(np.nanmax(all_values)))
     ext = os.path.splitext(path)[1].lower()
-    with atomic_path(path) as tmp:
+    with atomic_path(path) as tmp, warnings.catch_warnings():
+        # imageio-ffmpeg starts ffmpeg with a preexec_fn, so Python runs its fork handlers and
+        # JAX warns that a fork of a multithreaded process may deadlock. The child only execs
+        # ffmpeg and never runs JAX code, so the warning does not apply here.
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
         kwargs = {"fps": fps, "macro_block_size": 1} if ext == ".mp4" else {"duration": 1.0 / fps}
         with imageio.get_writer(tmp, format="FFMPEG" if ext == ".mp4" else "GIF", **kwargs) as writer:
             for k in range(len(f.t)):

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import warnings
 
 import h5py
 import imageio.v2 as imageio
@@ -86,7 +87,7 @@ _RESUME_SCRIPT = textwrap.dedent(
     jax.config.update("jax_enable_x64", True)
     import numpy as np, jaxsph as js
     scene = js.scenes.taylor_green(nx=16, reynolds=100.0, h_over_dx=3.0, dtype=np.float64)
-    res = js.simulate(scene, t_end=0.3, n_frames=61, checkpoint=sys.argv[1])
+    res = js.simulate(scene, t_end=0.3, n_frames=61, checkpoint=sys.argv[1], output=sys.argv[1] + ".traj.h5")
     np.save(sys.argv[2], res.frames.x)
     """
 )
@@ -113,8 +114,12 @@ def test_checkpoint_resume_is_bitwise_equal_to_an_uninterrupted_run(tmp_path):
     assert not (tmp_path / "killed.npy").exists()
     with h5py.File(ckpt) as f:
         assert 5 <= len(f["frames/t"]) < 61
+    # The killed run left its partial trajectory under a temporary name.
+    assert list(tmp_path.glob(".tmp-ckpt.h5.traj.h5-*"))
     resumed = subprocess.run([sys.executable, str(script), str(ckpt), str(tmp_path / "resumed.npy")], env=env)
     assert resumed.returncode == 0
+    assert not list(tmp_path.glob(".tmp-*")), "the resumed run left a temporary file"
+    assert len(io.load_result(str(ckpt) + ".traj.h5").frames.t) == 61
     fresh = subprocess.run([sys.executable, str(script), str(tmp_path / "fresh.h5"), str(tmp_path / "fresh.npy")],
                            env=env)
     assert fresh.returncode == 0
@@ -144,7 +149,10 @@ def test_render_png_mp4_and_gif(short_run, tmp_path):
     png = viz.render_frame(str(tmp_path / "f.png"), res.frames.x[-1], res.kind, viz.field_values(res.frames, 4, "pressure"),
                            "pressure", size_px=(640, 480))
     assert imageio.imread(png).shape[:2] == (480, 640)
-    mp4 = viz.animate(str(tmp_path / "m.mp4"), res, size_px=(640, 480))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mp4 = viz.animate(str(tmp_path / "m.mp4"), res, size_px=(640, 480))
+    assert not [w for w in caught if "fork" in str(w.message)], "the MP4 writer showed JAX's fork warning"
     reader = imageio.get_reader(mp4)
     assert reader.count_frames() == len(res.frames.t)
     assert reader.get_data(0).shape[:2] == (480, 640)
@@ -232,3 +240,69 @@ def test_python_m_jaxsph_bad_set_exits_2_without_traceback():
                           capture_output=True, text=True, env=dict(os.environ, JAX_PLATFORMS="cpu"))
     assert proc.returncode == 2
     assert "unknown key" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_files_are_published_with_the_umask_mode(tgv_small, tmp_path):
+    old = os.umask(0o022)
+    try:
+        res = js.simulate(tgv_small, t_end=0.01, n_frames=2, output=tmp_path / "t.h5", checkpoint=tmp_path / "c.h5")
+        io.write_rows(tmp_path / "rows.csv", [{"a": 1.0}])
+        pvd = io.write_vtu_series(tmp_path / "vtu", res)
+        png = viz.render_frame(str(tmp_path / "f.png"), res.frames.x[-1], res.kind,
+                               viz.field_values(res.frames, 1, "speed"), "speed", size_px=(64, 48))
+        for path in (tmp_path / "t.h5", tmp_path / "c.h5", tmp_path / "rows.csv", pvd, png):
+            assert os.stat(path).st_mode & 0o777 == 0o644, path
+        os.umask(0o077)
+        io.write_rows(tmp_path / "private.csv", [{"a": 1.0}])
+        assert os.stat(tmp_path / "private.csv").st_mode & 0o777 == 0o600
+    finally:
+        os.umask(old)
+
+
+def test_trajectory_carries_units_kind_legend_and_version(short_run):
+    import json
+
+    _, path = short_run
+    with h5py.File(path) as f:
+        assert f.attrs["jaxsph_version"] == js.__version__
+        assert json.loads(f.attrs["kind_legend"]) == {"0": "FLUID", "1": "WALL", "2": "PAD"}
+        assert f["x"].attrs["units"] == "m" and f["v"].attrs["units"] == "m/s" and f["p"].attrs["units"] == "Pa"
+        assert f["t"].attrs["units"] == "s" and f["m"].attrs["units"] == "kg"
+
+
+def test_keep_frames_false_holds_the_last_frame_and_writes_them_all(tgv_small, tmp_path):
+    res = js.simulate(tgv_small, t_end=0.01, n_frames=5, output=tmp_path / "t.h5", keep_frames=False)
+    assert res.frames.t.tolist() == [0.01] and res.frames.x.shape[0] == 1
+    full = js.simulate(tgv_small, t_end=0.01, n_frames=5)
+    back = io.load_result(tmp_path / "t.h5")
+    np.testing.assert_array_equal(back.frames.x, full.frames.x)
+    np.testing.assert_array_equal(res.frames.x[0], full.frames.x[-1])
+
+
+def test_ctrl_c_exits_130_with_one_line_and_the_run_resumes(tmp_path):
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "jaxsph", "run", "taylor_green", "--set", "nx=16", "--set", "h_over_dx=3.0",
+            "--t-end", "0.6", "--frames", "121", "--checkpoint", "--quiet", "--no-render", "--no-files",
+            "--out", str(out)]
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        try:
+            with h5py.File(out / "checkpoint.h5") as f:
+                if len(f["frames/t"]) >= 3:
+                    break
+        except (OSError, KeyError):
+            pass
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("jaxsph: interrupted; the checkpoint holds t = ") and "resume" in lines[0]
+    assert not (out / "trajectory.h5").exists() and not list(out.glob(".tmp-*"))
+    resumed = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr
+    assert len(io.load_result(out / "trajectory.h5").frames.t) == 121

@@ -61,6 +61,14 @@ def save(path, digest: str, carry, store: FrameStore) -> None:
 def load(path, digest: str, template) -> tuple[object, FrameStore]:
     """The carry (shaped like ``template``, a fresh first carry of the same run) and the
     frames of a checkpoint."""
+    try:
+        return _load(path, digest, template)
+    except (OSError, KeyError) as err:
+        raise ConfigError(f"checkpoint: {path!r} is not a readable checkpoint ({err}); delete it to start "
+                          "the run afresh") from None
+
+
+def _load(path, digest, template):
     h5py = _h5py()
     with h5py.File(path, "r") as f:
         if f.attrs.get("fingerprint", "") != digest:

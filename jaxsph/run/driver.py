@@ -93,14 +93,18 @@ def drive(sim, groups: list[Group], targets, observers=()) -> tuple[list, int]:
 
 
 class FrameStore:
-    """Observer that keeps each frame's states (device arrays) and which members were ok."""
+    """Observer that keeps each frame's states (device arrays) and which members were ok;
+    with ``keep_all=False`` only the latest frame."""
 
-    def __init__(self, t=(), states=(), ok=()):
+    def __init__(self, t=(), states=(), ok=(), keep_all: bool = True):
         self.t = list(t)
         self.states = list(states)
         self.ok = list(ok)
+        self.keep_all = keep_all
 
     def frame(self, t, carries, ok):
+        if not self.keep_all:
+            self.t, self.states, self.ok = [], [], []
         self.t.append(float(t))
         self.states.append([c.state for c in carries])
         self.ok.append(np.asarray(ok))

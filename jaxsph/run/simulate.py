@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.errors import ConfigError, SimulationError
+from jaxsph.io import remove_stale_temporaries
 from jaxsph.model import Params, State
 from jaxsph.neighbors import NeighborConfig
 from jaxsph.rhs import row_blocks
@@ -30,9 +31,14 @@ from jaxsph.run import checkpoint as checkpoint_lib
 from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, steps_per_interval
 from jaxsph.run.program import dt_limit, make_simulation
 from jaxsph.run.timing import CompileTimer
-from jaxsph.run.validate import validate, validate_count
+from jaxsph.run.validate import check_output, validate, validate_count, validate_params, validate_time
 
-__all__ = ["rollout", "simulate"]
+check_scene = validate  # rollout's keyword `validate` shadows the function inside it
+
+# The step count above which `simulate` and `sweep` refuse a run unless asked for more.
+MAX_STEPS = 1_000_000
+
+__all__ = ["MAX_STEPS", "check_step_count", "rollout", "simulate"]
 
 
 class _Writer:
@@ -61,6 +67,8 @@ def simulate(
     progress: bool = False,
     output=None,
     checkpoint=None,
+    keep_frames: bool = True,
+    max_steps: int = MAX_STEPS,
 ) -> Result:
     """Run ``scene`` to ``t_end`` and save ``n_frames`` frames at exact, equally spaced times.
 
@@ -74,25 +82,40 @@ def simulate(
       n_frames: number of frames; frame k is at k·t_end/(n_frames − 1) (one frame: t_end only).
       throw: raise `SimulationError` on failure (else return the result with its status).
       neighbors: `NeighborConfig` (skin and capacity head-room).
-      progress: show a tqdm progress bar over simulated time (with steps per second).
+      progress: show a tqdm progress bar over simulated time (steps, steps per second, ETA).
       output: path of an HDF5 trajectory (`jaxsph.io.TrajectoryWriter`): frames are appended
-        as they are computed and the file is published atomically at the end.
+        as they are computed and the file is published atomically at the end (also after a
+        failure, with the failure's step, time, reason, particle and stable dt). The path is
+        checked before the run; temporary files a killed run left beside it are removed.
       checkpoint: path of an HDF5 checkpoint, rewritten atomically after every frame interval
         with the loop state, the neighbour list and the frames so far. If the file exists
         when the run starts (same scene, t_end and n_frames), the run resumes from it and
         ends bitwise equal to an uninterrupted run.
+      keep_frames: hold every frame in memory for ``Result.frames`` (True), or only the last
+        one (False: for long runs streamed to ``output``; with a ``checkpoint`` the frames are
+        held all the same, since a resume writes them again).
+      max_steps: refuse (ConfigError, before the run) a run that needs more steps than this.
 
     Returns:
       A `Result`; on failure its frames end at the last good frame.
 
     Raises:
-      ConfigError: bad input (before tracing).
+      ConfigError: bad input (before tracing), or a run of more than ``max_steps`` steps.
       SimulationError: the run failed and ``throw`` is True.
     """
     neighbors = neighbors or NeighborConfig()
-    validate(scene, t_end, n_frames, neighbors)
+    validate(scene, neighbors=neighbors)
+    validate_time(t_end, n_frames)
+    max_steps = validate_count("max_steps", max_steps)
+    if output is not None:
+        output = check_output("output", output)
+    if checkpoint is not None:
+        checkpoint = check_output("checkpoint", checkpoint)
+        if output is not None and os.path.abspath(output) == os.path.abspath(checkpoint):
+            raise ConfigError(f"checkpoint: must differ from output, got {checkpoint!r} for both")
     start = time.perf_counter()
     model = scene.model
+    writer = None
     with CompileTimer() as timer:
         sim = make_simulation(scene, neighbors)
         state, params = sim.prepare(scene.state, scene.params)
@@ -101,30 +124,41 @@ def simulate(
         dt_max = float(params.dt) if float(params.dt) > 0 else float(sim.dt_limit(carry, params))
         dt, n_sub = steps_per_interval(interval, dt_max)
         dt = float(dt)
+        check_step_count(int(n_sub) * max(int(n_frames) - 1, 1), dt, t_end, max_steps)
 
-        store = FrameStore(t=[0.0], states=[[carry.state]], ok=[np.ones(1, bool)]) if n_frames > 1 else FrameStore()
+        keep = keep_frames or checkpoint is not None
+        store = FrameStore(keep_all=keep)
+        if n_frames > 1:
+            store.frame(0.0, [carry], np.ones(1, bool))
         targets = list(frame_targets(t_end, n_frames))
         digest = checkpoint_lib.fingerprint(scene, t_end, n_frames) if checkpoint is not None else ""
+        for path in (output, checkpoint):
+            if path is not None:
+                remove_stale_temporaries(path)
         if checkpoint is not None and os.path.exists(checkpoint):
             carry, store = checkpoint_lib.load(checkpoint, digest, carry)
             targets = targets[len(store.t) - (1 if n_frames > 1 else 0):]
         observers = [store]
-        writer = None
-        if output is not None:
-            from jaxsph.io import TrajectoryWriter
+        try:
+            if output is not None:
+                from jaxsph.io import TrajectoryWriter
 
-            writer = _Writer(TrajectoryWriter(output, state.kind, state.m, params, model, scene.meta.get("name", "")),
-                             sim, params)
-            for t, states in zip(store.t, store.states):
-                writer.append(t, states[0])
-            observers.append(writer)
-        if checkpoint is not None:
-            observers.append(checkpoint_lib.Checkpoint(checkpoint, digest, store))
-        if progress:
-            observers.append(ProgressBar(float(t_end), scene.meta.get("name", "simulate"),
-                                         initial=store.t[-1] if store.t else 0.0, steps_before=int(carry.step)))
-        group = Group(carry, params, jnp.asarray(dt, sim.dtype), jnp.int32(n_sub))
-        (carry,), n_regrow = drive(sim, [group], targets, observers)
+                writer = _Writer(TrajectoryWriter(output, state.kind, state.m, params, model,
+                                                  scene.meta.get("name", "")), sim, params)
+                for t, states in zip(store.t, store.states):
+                    writer.append(t, states[0])
+                observers.append(writer)
+            if checkpoint is not None:
+                observers.append(checkpoint_lib.Checkpoint(checkpoint, digest, store))
+            if progress:
+                observers.append(ProgressBar(float(t_end), scene.meta.get("name", "simulate"),
+                                             initial=store.t[-1] if store.t else 0.0, steps_before=int(carry.step)))
+            group = Group(carry, params, jnp.asarray(dt, sim.dtype), jnp.int32(n_sub))
+            (carry,), n_regrow = drive(sim, [group], targets, observers)
+        except BaseException:
+            if writer is not None:
+                writer.writer.abort()
+            raise
     wall = time.perf_counter() - start
 
     status = decode_status(carry.status, carry.fail_step, carry.t, carry.fail_particle)
@@ -143,20 +177,36 @@ def simulate(
         wall_time=wall, compile_time=timer.total, compile_count=timer.count, neighbor_regrowths=n_regrow,
         state=carry.state, params=params, scene=scene,
     )
-    if writer is not None:
-        writer.writer.close(status=status.code, steps=result.steps, dt=dt, wall_time=wall)
-    if not status.ok and throw:
+    failure = None
+    if not status.ok:
         stable = float(sim.dt_limit(carry, params))
         particle = status.particle
         where = f"particle {particle} at x = {np.asarray(carry.state.x[particle])}" if particle >= 0 else "the whole system"
-        raise SimulationError(
+        failure = SimulationError(
             f"simulation failed at step {status.step} (t = {status.time:.6g} s): {status.message}; "
             f"first failing: {where}; dt used {dt:.4g} s, the stability limits allow {stable:.4g} s "
             f"at the last good state",
             status=status, step=status.step, time=status.time, particle=particle,
             stable_dt=stable, result=result,
         )
+    if writer is not None:
+        extra = {} if failure is None else dict(
+            message=str(failure), fail_step=status.step, fail_time=status.time, fail_particle=status.particle,
+            stable_dt=failure.stable_dt)
+        writer.writer.close(status=status.code, steps=result.steps, dt=dt, wall_time=wall, **extra)
+    if failure is not None and throw:
+        raise failure
     return result
+
+
+def check_step_count(steps: int, dt: float, t_end, max_steps: int) -> None:
+    """Refuse a run of more than ``max_steps`` steps, naming dt and the count."""
+    if steps > max_steps:
+        raise ConfigError(
+            f"t_end: {float(t_end):.6g} s needs {steps:,} steps of dt = {dt:.4g} s, more than max_steps = "
+            f"{max_steps:,}; pass a larger max_steps to run it (a fast particle, a stiff equation of state "
+            "or a large viscosity makes dt small)"
+        )
 
 
 def rollout(
@@ -169,6 +219,7 @@ def rollout(
     checkpoint: bool = True,
     neighbors: NeighborConfig | None = None,
     capacity_factor: float = 2.0,
+    validate: bool = True,
 ) -> Trajectory:
     """Fixed-step, differentiable run: ``n_steps`` steps, a frame every ``save_every`` steps.
 
@@ -193,18 +244,30 @@ def rollout(
       checkpoint: rematerialise each block of steps in the backward pass.
       neighbors: `NeighborConfig`.
       capacity_factor: neighbour-capacity head-room over the occupancy of ``scene.state``.
+      validate: check the scene and the concrete parts of ``params`` and ``state`` (leaves
+        that are traced, under `jax.grad` or `jax.jit`, cannot be checked and are skipped),
+        and that a given dt is within ``dt_tolerance`` of the initial state's stability
+        limit. Pass False to skip the host checks inside a loss evaluated many times.
 
     Returns:
       A `Trajectory` with frames at steps save_every, 2·save_every, ..., n_steps.
 
     Raises:
-      ConfigError: bad input (before tracing).
+      ConfigError: bad input (before the loop is traced).
     """
     neighbors = neighbors or NeighborConfig()
-    validate(scene, neighbors=neighbors)
     n_steps = validate_count("n_steps", n_steps)
     if isinstance(save_every, bool) or int(save_every) != save_every or save_every < 1 or n_steps % save_every:
         raise ConfigError(f"save_every: must be a positive divisor of n_steps = {n_steps}, got {save_every!r}")
+    if isinstance(capacity_factor, bool) or not isinstance(capacity_factor, (int, float)) or not (
+            1.0 <= capacity_factor <= 100.0):
+        raise ConfigError(f"capacity_factor: must be a number in [1, 100], got {capacity_factor!r}")
+    if validate:
+        check_scene(scene, neighbors=neighbors)
+        if params is not None and not _traced(params):
+            validate_params(params, scene.model, scene.model.dim)
+        if state is not None and not _traced(state):
+            check_scene(scene.replace(state=state), neighbors=neighbors)
     # The neighbour list is allocated from the scene's concrete state even when rollout is
     # traced (under jit or grad), so that its capacity is a Python int.
     with jax.ensure_compile_time_eval():
@@ -220,6 +283,12 @@ def rollout(
     step = sim.step
     carry = sim.init(state, params, nbrs, differentiable=True)
     limit = dt_limit(sim.model)(carry, params)  # not the compiled rule: rollout may be traced
+    if validate and not _traced((params.dt, params.dt_tolerance, limit)):
+        given, tolerance = float(params.dt), float(params.dt_tolerance)
+        if given > tolerance * float(limit):
+            raise ConfigError(
+                f"Params.dt: {given:.4g} s exceeds dt_tolerance = {tolerance:g} times the stability limit "
+                f"{float(limit):.4g} s of the initial state; use a smaller dt (or 0 to take the limit)")
     dt = jnp.where(params.dt > 0, params.dt, jax.lax.stop_gradient(limit))
 
     def block(cr, _):
@@ -231,3 +300,7 @@ def rollout(
     carry, (t, x, v, rho) = jax.lax.scan(block, carry, None, length=n_steps // save_every)
     return Trajectory(t=t, x=x, v=v, rho=rho, status=carry.status, final=carry.state)
 
+
+def _traced(tree) -> bool:
+    """Whether any leaf of ``tree`` is a tracer (inside `jit`, `grad` or `vmap`)."""
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(tree))

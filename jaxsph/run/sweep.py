@@ -38,7 +38,8 @@ from jaxsph.results import Frames, SweepResult, decode_status
 from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, frame_times, steps_per_interval
 from jaxsph.run.program import Members, local_mesh, make_simulation
 from jaxsph.run.timing import CompileTimer
-from jaxsph.run.validate import validate
+from jaxsph.run.simulate import MAX_STEPS, check_step_count
+from jaxsph.run.validate import validate, validate_count, validate_params, validate_time
 
 __all__ = ["member_params", "sweep"]
 
@@ -76,7 +77,10 @@ def member_params(base: Params, *, zip: bool = False, params: Params | None = No
     for name, values in axes.items():
         if name not in names:
             raise ConfigError(f"sweep: unknown Params leaf {name!r}; valid names are {names}")
-        arr = np.asarray(values, dtype=float)
+        try:
+            arr = np.asarray(values, dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigError(f"sweep: axis {name!r} must hold numbers, got {values!r}") from None
         if arr.ndim != 1 or arr.size == 0:
             raise ConfigError(f"sweep: axis {name!r} must be a non-empty 1-D sequence, got shape {arr.shape}")
         if name == "h" and np.ptp(arr) > 0:
@@ -117,6 +121,7 @@ def sweep(
     neighbors: NeighborConfig | None = None,
     progress: bool = False,
     vectorize: int | None = None,
+    max_steps: int = MAX_STEPS,
     **axes,
 ) -> SweepResult:
     """Run ``scene`` for every member of a parameter grid, as one vmapped compiled program.
@@ -135,24 +140,34 @@ def sweep(
         CPU (each member runs the solo program in turn, inside the one compiled sweep; on a
         CPU one member's step already fills the cores) and all of a device's members on
         accelerators. Batches are padded to a multiple of devices × vectorize.
+      max_steps: refuse (ConfigError, before the members run) a member that needs more steps.
       **axes: Params leaf name -> values, e.g. ``nu=np.geomspace(1e-4, 1e-2, 8)``.
 
     Returns:
       A `SweepResult`; nothing raises for a failed member, its `Status` says what happened.
 
     Raises:
-      ConfigError: bad axes or any member's parameters invalid (before tracing).
+      ConfigError: bad axes or any member's parameters invalid (before tracing), or a member
+        of more than ``max_steps`` steps.
     """
     neighbors = neighbors or NeighborConfig()
     batch = member_params(scene.params, zip=zip, params=params, **axes)
     count = int(np.asarray(batch.h).shape[0])
-    for i in range(count):
-        validate(scene.replace(params=_take(batch, i)), t_end, n_frames, neighbors)
+    validate_time(t_end, n_frames)
+    validate(scene.replace(params=_take(batch, 0)), neighbors=neighbors)  # the state, once
+    for i in range(1, count):
+        try:
+            validate_params(_take(batch, i), scene.model, scene.model.dim)
+        except ConfigError as err:
+            raise ConfigError(f"sweep member {i}: {err}") from None
     if np.ptp(np.asarray(batch.h)) > 0:
         raise ConfigError("sweep: all members must share h (it sets the neighbour list)")
-    if batch_size is not None and (int(batch_size) != batch_size or batch_size < 1):
+    max_steps = validate_count("max_steps", max_steps)
+    if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer))
+                                   or batch_size < 1):
         raise ConfigError(f"sweep: batch_size must be an integer >= 1, got {batch_size!r}")
-    if vectorize is not None and (isinstance(vectorize, bool) or int(vectorize) != vectorize or vectorize < 1):
+    if vectorize is not None and (isinstance(vectorize, bool) or not isinstance(vectorize, (int, np.integer))
+                                  or vectorize < 1):
         raise ConfigError(f"sweep: vectorize must be an integer >= 1, got {vectorize!r}")
 
     start = time.perf_counter()
@@ -187,6 +202,8 @@ def sweep(
             given = np.asarray(batch.dt, float)[rows]
             limits = np.concatenate([np.asarray(sim.dt_limit(g.carry, g.params)) for g in groups])
             dt, n_sub = steps_per_interval(interval, np.where(given > 0, given, limits))
+            worst = int(np.argmax(n_sub))
+            check_step_count(int(n_sub[worst]) * max(int(n_frames) - 1, 1), float(dt[worst]), t_end, max_steps)
             for k, g in enumerate(groups):
                 part = slice(k * group, (k + 1) * group)
                 g.dt, g.n_steps = members.shard((dt[part].astype(sim.dtype), n_sub[part]))

@@ -1,6 +1,15 @@
-"""Checks of a scene and of run arguments, on the host, before anything is traced."""
+"""Checks of a scene and of run arguments, on the host, before anything is traced.
+
+One place for every front door: `simulate`, `sweep` and `rollout` call `validate`, and
+`check_output` checks an output path before a run. Each message names the argument, the
+value received and what would be valid.
+"""
 
 from __future__ import annotations
+
+import math
+import numbers
+import os
 
 import numpy as np
 
@@ -8,24 +17,116 @@ from jaxsph.errors import ConfigError
 from jaxsph.kinds import FLUID, PAD, WALL
 from jaxsph.neighbors import NeighborConfig
 
-__all__ = ["validate", "validate_count"]
+__all__ = ["check_output", "ensure_folder", "validate", "validate_count", "validate_params", "validate_time"]
+
+# Params leaf -> (lower bound, lower bound included, upper bound or None); every leaf must be
+# a finite number (dt_tolerance may be inf).
+_RANGES = {
+    "h": (0.0, False, None),
+    "dt": (0.0, True, None),
+    "cfl": (0.0, False, 1.0),
+    "cfl_viscous": (0.0, False, 1.0),
+    "cfl_force": (0.0, False, 1.0),
+    "rho0": (0.0, False, None),
+    "stiffness": (0.0, False, None),
+    "exponent": (0.0, False, None),
+    "p_background": (-math.inf, True, None),
+    "p_transport": (0.0, True, None),
+    "shift_coefficient": (0.0, True, None),
+    "alpha": (0.0, True, None),
+    "beta": (0.0, True, None),
+    "nu": (0.0, True, None),
+    "eps": (0.0, True, None),
+    "rho_min_ratio": (0.0, False, 1.0),
+    "rho_max_ratio": (1.0, True, None),
+    "delta": (0.0, True, None),
+    "sigma": (0.0, True, None),
+}
+
+_MESSAGES = {
+    "h": "the support radius must be > 0",
+    "dt": "must be > 0 (or 0 to choose it from the stability limits)",
+}
 
 
-def _scalar(params, name):
-    value = np.asarray(getattr(params, name))
-    if value.shape != () or not np.isfinite(value):
-        raise ConfigError(f"Params.{name}: must be a finite scalar, got {getattr(params, name)!r}")
-    return float(value)
+def _number(name: str, value, *, allow_inf: bool = False) -> float:
+    """``value`` as a float, or a ConfigError naming ``name`` (strings, None, bools and
+    non-scalars are refused)."""
+    if value is None or isinstance(value, (str, bytes, bool, np.bool_)):
+        raise ConfigError(f"{name}: must be a number, got {value!r}")
+    try:
+        a = np.asarray(value)
+    except Exception:  # an object numpy cannot hold
+        raise ConfigError(f"{name}: must be a number, got {value!r}") from None
+    if a.dtype.kind not in "fiu":
+        raise ConfigError(f"{name}: must be a number, got {value!r}")
+    if a.shape != ():
+        raise ConfigError(f"{name}: must be a finite scalar, got an array of shape {a.shape}")
+    f = float(a)
+    if math.isnan(f) or (math.isinf(f) and not allow_inf):
+        raise ConfigError(f"{name}: must be a finite scalar, got {value!r}")
+    return f
 
 
-def validate(scene, t_end=None, n_frames=None, neighbors: NeighborConfig | None = None) -> None:
-    """Check a scene (and run arguments) on the host before anything is traced.
+def validate_params(params, model, dim: int) -> None:
+    """Check every `Params` leaf: a number of the right range, the gravity vector."""
+    for name, (lower, closed, upper) in _RANGES.items():
+        if name == "exponent" and model.eos != "tait":
+            _number(f"Params.{name}", getattr(params, name))
+            continue
+        value = _number(f"Params.{name}", getattr(params, name))
+        ok = (value >= lower if closed else value > lower) and (upper is None or value <= upper)
+        if not ok:
+            bound = f"{'>=' if closed else '>'} {lower:g}" + ("" if upper is None else f" and <= {upper:g}")
+            what = _MESSAGES.get(name, f"must be {bound}")
+            if name == "exponent":
+                what = "the Tait exponent must be > 0"
+            raise ConfigError(f"Params.{name}: {what}, got {value}")
+    tolerance = getattr(params, "dt_tolerance")
+    try:
+        tol = _number("Params.dt_tolerance", tolerance, allow_inf=True)
+    except ConfigError:
+        tol = float("nan")
+    if not tol > 0:
+        raise ConfigError(f"Params.dt_tolerance: must be a scalar > 0 (inf disables the check), got {tolerance!r}")
+    if float(params.rho_min_ratio) >= float(params.rho_max_ratio):
+        raise ConfigError(f"Params.rho_min_ratio: must be below rho_max_ratio = {float(params.rho_max_ratio)}, "
+                          f"got {float(params.rho_min_ratio)}")
+    g = params.gravity
+    if isinstance(g, (str, bytes, bool, np.bool_)) or g is None:
+        raise ConfigError(f"Params.gravity: must be a number or a [{dim}] vector, got {g!r}")
+    ga = np.asarray(g)
+    if ga.dtype.kind not in "fiu" or not np.all(np.isfinite(ga)):
+        raise ConfigError(f"Params.gravity: must be finite numbers, got {g!r}")
+    if model.gravity and ga.shape != (dim,):
+        raise ConfigError(f"Params.gravity: Model.gravity needs a finite [{dim}] vector, got {g!r}")
 
-    Raises:
-      ConfigError: naming the argument, the value received and what would be valid.
-    """
-    state, model, params, domain = scene.state, scene.model, scene.params, scene.domain
-    x = np.asarray(state.x)
+
+def validate_time(t_end, n_frames) -> None:
+    """Check ``t_end`` (a finite time > 0) and ``n_frames`` (an integer >= 1)."""
+    try:
+        t = _number("t_end", t_end)
+    except ConfigError:
+        raise ConfigError(f"t_end: must be a finite time > 0, got {t_end!r}") from None
+    if t <= 0:
+        raise ConfigError(f"t_end: must be a finite time > 0, got {t_end!r}")
+    validate_count("n_frames", n_frames)
+
+
+def validate_count(name, value, *, minimum=1) -> int:
+    """An integer run argument (not a bool) of at least ``minimum``, as an int."""
+    integral = isinstance(value, (numbers.Integral, np.integer)) or (
+        isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer())
+    if isinstance(value, (bool, np.bool_)) or not integral or int(value) < minimum:
+        raise ConfigError(f"{name}: must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _state(state, model, domain) -> None:
+    try:
+        x = np.asarray(state.x)
+    except Exception:
+        raise ConfigError(f"state.x: positions must be an array [n, dim], got {type(state.x).__name__}") from None
     if x.ndim != 2 or x.shape[1] not in (1, 2, 3):
         raise ConfigError(f"state.x: positions must have shape [n, dim] with dim 1-3, got {x.shape}")
     n, dim = x.shape
@@ -39,10 +140,14 @@ def validate(scene, t_end=None, n_frames=None, neighbors: NeighborConfig | None 
         got = np.shape(getattr(state, name))
         if got != shape:
             raise ConfigError(f"state.{name}: expected shape {shape} for {n} particles, got {got}")
+    for name in ("v", "rho", "m"):
+        kind_of = np.asarray(getattr(state, name)).dtype.kind
+        if kind_of not in "fiu":
+            raise ConfigError(f"state.{name}: must be numbers, got dtype {np.asarray(getattr(state, name)).dtype}")
     if np.asarray(state.v).dtype != x.dtype:
         raise ConfigError(f"state.v: dtype {np.asarray(state.v).dtype} differs from positions' {x.dtype}")
     kind = np.asarray(state.kind)
-    if not np.all(np.isin(kind, (FLUID, WALL, PAD))):
+    if kind.dtype.kind not in "iu" or not np.all(np.isin(kind, (FLUID, WALL, PAD))):
         raise ConfigError(f"state.kind: values must be FLUID=0, WALL=1 or PAD=2, got {np.unique(kind)}")
     real = kind != PAD
     if not np.all(np.isfinite(x[real])):
@@ -59,31 +164,43 @@ def validate(scene, t_end=None, n_frames=None, neighbors: NeighborConfig | None 
     if not np.any(kind == FLUID):
         raise ConfigError("state.kind: the scene has no fluid particles")
 
-    h = _scalar(params, "h")
-    if h <= 0:
-        raise ConfigError(f"Params.h: the support radius must be > 0, got {h}")
-    dt = _scalar(params, "dt")
-    if dt < 0:
-        raise ConfigError(f"Params.dt: must be > 0 (or 0 to choose it from the stability limits), got {dt}")
-    for name in ("cfl", "cfl_viscous", "cfl_force", "rho0", "stiffness"):
-        if _scalar(params, name) <= 0:
-            raise ConfigError(f"Params.{name}: must be > 0, got {getattr(params, name)}")
-    tolerance = np.asarray(params.dt_tolerance)
-    if tolerance.shape != () or not tolerance > 0:
-        raise ConfigError(f"Params.dt_tolerance: must be a scalar > 0 (inf disables the check), got {params.dt_tolerance!r}")
-    for name in ("nu", "alpha", "beta", "eps", "delta", "sigma"):
-        if _scalar(params, name) < 0:
-            raise ConfigError(f"Params.{name}: must be >= 0, got {getattr(params, name)}")
-    if model.eos == "tait" and _scalar(params, "exponent") <= 0:
-        raise ConfigError(f"Params.exponent: the Tait exponent must be > 0, got {params.exponent}")
-    if model.gravity:
-        g = np.asarray(params.gravity)
-        if g.shape != (dim,) or not np.all(np.isfinite(g)):
-            raise ConfigError(f"Params.gravity: Model.gravity needs a finite [{dim}] vector, got {params.gravity!r}")
+
+def _overlaps(x, real, h) -> None:
+    """Two real particles closer than 1e-6·h (a lattice built twice, or particles at one
+    point) would divide by zero distances in the pair terms: refuse them."""
+    pts = x[real]
+    if len(pts) < 2:
+        return
+    cells = np.floor(pts / (1e-6 * h)).astype(np.int64)
+    _, first, counts = np.unique(cells, axis=0, return_index=True, return_counts=True)
+    if np.any(counts > 1):
+        rows = np.flatnonzero(real)
+        cell = cells[first[np.argmax(counts > 1)]]
+        twins = rows[np.all(cells == cell, axis=1)][:2]
+        raise ConfigError(
+            f"state.x: particles {twins[0]} and {twins[1]} overlap at {x[twins[0]]} "
+            f"({int(np.sum(counts[counts > 1]))} particles share a position with another, within 1e-6·h)"
+        )
+
+
+def validate(scene, t_end=None, n_frames=None, neighbors: NeighborConfig | None = None) -> None:
+    """Check a scene (and run arguments) on the host before anything is traced.
+
+    Raises:
+      ConfigError: naming the argument, the value received and what would be valid.
+    """
+    state, model, params, domain = scene.state, scene.model, scene.params, scene.domain
+    _state(state, model, domain)
+    x, kind = np.asarray(state.x), np.asarray(state.kind)
+    dim = x.shape[1]
+    validate_params(params, model, dim)
+    h = float(params.h)
+    real = kind != PAD
+    _overlaps(x.astype(np.float64), real, h)
 
     nb = neighbors or NeighborConfig()
-    if nb.skin < 0 or nb.capacity_multiplier < 1:
-        raise ConfigError(f"neighbors: need skin >= 0 and capacity_multiplier >= 1, got {nb}")
+    if not isinstance(nb, NeighborConfig):
+        raise ConfigError(f"neighbors: must be a NeighborConfig, got {nb!r}")
     cutoff = h * (1 + nb.skin)
     lower, upper = np.asarray(domain.lower), np.asarray(domain.upper)
     closed = ~np.asarray(domain.periodic)
@@ -109,17 +226,30 @@ def validate(scene, t_end=None, n_frames=None, neighbors: NeighborConfig | None 
                 f"({0.5 * domain.box[axis]:.4g} on axis {axis}); lower h or the skin"
             )
     if t_end is not None:
-        if not np.isfinite(t_end) or t_end <= 0:
-            raise ConfigError(f"t_end: must be a finite time > 0, got {t_end!r}")
-    if n_frames is not None:
+        validate_time(t_end, 1 if n_frames is None else n_frames)
+    elif n_frames is not None:
         validate_count("n_frames", n_frames)
 
 
-def validate_count(name, value, *, minimum=1) -> int:
-    """An integer run argument (not a bool) of at least ``minimum``, as an int."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) and not (
-            isinstance(value, (float, np.floating)) and float(value).is_integer()):
-        raise ConfigError(f"{name}: must be an integer >= {minimum}, got {value!r}")
-    if int(value) < minimum:
-        raise ConfigError(f"{name}: must be an integer >= {minimum}, got {value!r}")
-    return int(value)
+def check_output(name: str, path) -> str:
+    """An output file path that can be written: not a folder, in a folder that exists or can
+    be made. Returns the path as a string."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise ConfigError(f"{name}: must be a file path, got {path!r}")
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise ConfigError(f"{name}: {path!r} is a folder; give the path of a file in it")
+    ensure_folder(name, os.path.dirname(os.path.abspath(path)), f"the folder of {path!r}")
+    return path
+
+
+def ensure_folder(name: str, folder, what: str | None = None) -> None:
+    """Make ``folder`` if needed and check that it can be written to (``what`` names it in
+    the message)."""
+    what = what or f"the folder {os.fspath(folder)!r}"
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"{name}: cannot make {what}: {err.strerror or err}") from None
+    if not os.access(folder, os.W_OK):
+        raise ConfigError(f"{name}: {what} is not writable")

@@ -14,6 +14,7 @@ from jaxsph import eos as eos_lib
 from jaxsph.errors import ConfigError
 from jaxsph.model import FLUID, WALL, Domain, Model, Params, State
 from jaxsph.scene import Scene
+from jaxsph.scenes._checks import checked
 from jaxsph.scenes._lattice import lattice
 from jaxsph.scenes._tables import read_table
 from jaxsph.scenes._walls import wall_layers, wall_particles
@@ -32,6 +33,8 @@ def ghia_centerlines(reynolds: float = 100.0):
     return (u_table["y"], u_table[column]), (v_table["x"], v_table[column])
 
 
+@checked(counts={"nx": 8}, positive=("reynolds", "lid_speed", "length", "rho0", "c0_over_u", "h_over_dx"),
+         nonnegative=("shift_coefficient",))
 def lid_driven_cavity(
     nx: int = 40,
     reynolds: float = 100.0,

@@ -23,6 +23,7 @@ from jaxsph import eos as eos_lib
 from jaxsph.errors import ConfigError
 from jaxsph.model import FLUID, WALL, Domain, Model, Params, State
 from jaxsph.scene import Scene
+from jaxsph.scenes._checks import checked
 from jaxsph.scenes._lattice import lattice
 from jaxsph.scenes._walls import wall_layers, wall_particles
 
@@ -107,6 +108,7 @@ def _default_model(gravity):
     )
 
 
+@checked(counts={"ny": 4}, positive=("length", "nu", "rho0", "force", "mach", "h_over_dx"))
 def poiseuille(
     ny: int = 10,
     *,
@@ -151,6 +153,7 @@ def poiseuille(
     return Scene(state=state, model=model, params=params, domain=domain, meta=meta)
 
 
+@checked(counts={"ny": 4}, positive=("length", "nu", "rho0", "wall_speed", "mach", "h_over_dx"))
 def couette(
     ny: int = 10,
     *,

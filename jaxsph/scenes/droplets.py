@@ -27,6 +27,7 @@ from jaxsph import eos as eos_lib
 from jaxsph.errors import ConfigError
 from jaxsph.model import FLUID, Domain, Model, Params, State
 from jaxsph.scene import Scene
+from jaxsph.scenes._checks import checked
 from jaxsph.scenes._lattice import lattice
 
 __all__ = ["circularity", "deformation", "droplet", "rayleigh_frequency", "square_droplet"]
@@ -100,6 +101,8 @@ def _check(name, nx, model):
                           f"surface_tension={model.surface_tension!r}")
 
 
+@checked(counts={"nx": 4}, positive=("radius", "rho0", "c0", "h_over_dx"), nonnegative=("sigma", "nu"),
+         fractions=("amplitude",))
 def droplet(
     nx: int = 20,
     *,
@@ -139,6 +142,7 @@ def droplet(
     return _drop_scene("droplet", x, v, dx, model, sigma, rho0, c0, nu, h_over_dx, 3.0 * radius, dtype, meta)
 
 
+@checked(counts={"nx": 4}, positive=("half_width", "rho0", "c0", "h_over_dx"), nonnegative=("sigma", "nu"))
 def square_droplet(
     nx: int = 20,
     *,

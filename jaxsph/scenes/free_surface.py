@@ -17,6 +17,7 @@ from jaxsph import eos as eos_lib
 from jaxsph.errors import ConfigError
 from jaxsph.model import FLUID, WALL, Domain, Model, Params, State
 from jaxsph.scene import Scene
+from jaxsph.scenes._checks import checked
 from jaxsph.scenes._lattice import lattice
 from jaxsph.scenes._tables import read_table, table_path
 from jaxsph.scenes._walls import wall_layers, wall_particles
@@ -90,6 +91,7 @@ def _free_surface_model(dim, kernel="cubic_spline"):
     )
 
 
+@checked(counts={"nx": 4}, positive=("height", "width", "rho0", "h_over_dx"), nonnegative=("alpha",))
 def hydrostatic_tank(
     nx: int = 20,
     dim: int = 2,
@@ -143,6 +145,8 @@ def hydrostatic_tank(
     return Scene(state=state, model=model, params=params, domain=domain, meta=meta)
 
 
+@checked(positive=("dx", "column_width", "column_height", "tank_length", "tank_depth", "rho0",
+                   "h_over_dx"), nonnegative=("alpha",))
 def dam_break(
     dx: float | None = None,
     dim: int = 2,

@@ -22,6 +22,7 @@ from jaxsph import eos as eos_lib
 from jaxsph.errors import ConfigError
 from jaxsph.model import FLUID, Domain, Model, Params, State
 from jaxsph.scene import Scene
+from jaxsph.scenes._checks import checked
 from jaxsph.scenes._lattice import lattice
 
 __all__ = ["taylor_green", "taylor_green_reference_path", "taylor_green_velocity", "velocity_error"]
@@ -60,6 +61,7 @@ def velocity_error(x, v, t, reynolds):
     return float(np.sqrt(np.sum((np.asarray(v) - exact) ** 2) / np.sum(exact**2)))
 
 
+@checked(counts={"nx": 4}, positive=("reynolds", "c0", "h_over_dx"), nonnegative=("shift_coefficient",))
 def taylor_green(
     nx: int = 50,
     reynolds: float = 100.0,
