@@ -40,7 +40,9 @@ __all__ = ["Carry", "blank_carry", "first_carry", "make_step", "update_neighbors
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Carry:
-    """Loop carry: the state, cached derivatives, neighbour list, clock and status."""
+    """Loop carry: the state, cached derivatives, neighbour list, clock, status, and the
+    smallest and largest time step taken (``inf`` and 0 before the first; kept by the run's
+    chunk loop, `run.program.make_chunk`, not by the step)."""
 
     state: object
     acc: jax.Array
@@ -51,6 +53,8 @@ class Carry:
     status: jax.Array
     fail_step: jax.Array
     fail_particle: jax.Array
+    dt_min: jax.Array
+    dt_max: jax.Array
 
 
 def update_neighbors(sp):
@@ -78,6 +82,7 @@ def blank_carry(model, state, nbrs) -> Carry:
         step=zeros((), np.int32), status=zeros((), np.int32),
         fail_step=jnp.asarray(np.full((), -1, np.int32)),
         fail_particle=jnp.asarray(np.full((), -1, np.int32)),
+        dt_min=jnp.asarray(np.full((), np.inf, dtype)), dt_max=zeros(()),
     )
 
 

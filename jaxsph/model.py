@@ -24,6 +24,7 @@ __all__ = [
     "EOS_CHOICES",
     "FLUID",
     "INTEGRATORS",
+    "TIME_STEPS",
     "KERNEL_CHOICES",
     "PAD",
     "WALL",
@@ -36,6 +37,7 @@ __all__ = [
 
 EOS_CHOICES = ("ideal_gas", "linear", "tait")
 INTEGRATORS = ("leapfrog", "symplectic_euler")
+TIME_STEPS = ("initial", "adaptive")
 KERNEL_CHOICES = ("cubic_spline", "wendland_c2", "quintic_spline")
 
 
@@ -90,6 +92,13 @@ class Model:
         ``Params.sigma``), ``"csf_laplacian"`` (the seed's −σ∇²c n̂ form) or ``"cohesion"``
         (the seed's pairwise cohesion, κ = ``Params.sigma``); see `jaxsph.surface_tension`.
         The CSF forms add the capillary time-step limit.
+      time_step: the rule for ``Params.dt = 0`` (a positive ``Params.dt`` is always a fixed
+        step): ``"initial"``, one fixed dt from the stability limits of the initial state,
+        lowered to divide the frame interval; or ``"adaptive"``, dt from the limits of the
+        current state at every step inside the compiled loop (the acoustic limit with the
+        current sound speeds and particle speeds, the body-force, viscous and capillary
+        limits), each frame interval's steps spread evenly over what remains of it so that
+        frames land on their times. `rollout` always takes a fixed step.
     """
 
     dim: int = 2
@@ -105,6 +114,7 @@ class Model:
     wall_suction: bool = True
     density_diffusion: bool = False
     surface_tension: str = "none"
+    time_step: str = "initial"
 
     def __post_init__(self):
         # Model is static (never a pytree), so host-side validation here is safe.
@@ -115,6 +125,7 @@ class Model:
         object.__setattr__(self, "eos", _choice("eos", self.eos, EOS_CHOICES))
         object.__setattr__(self, "viscosity", _choice("viscosity", self.viscosity, terms.VISCOSITY))
         object.__setattr__(self, "integrator", _choice("integrator", self.integrator, INTEGRATORS))
+        object.__setattr__(self, "time_step", _choice("time_step", self.time_step, TIME_STEPS))
         object.__setattr__(self, "walls", _choice("walls", self.walls, terms.WALLS))
         object.__setattr__(
             self, "surface_tension", _choice("surface_tension", self.surface_tension, terms.SURFACE_TENSION)

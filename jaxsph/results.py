@@ -39,7 +39,9 @@ class Result:
       kind: particle kinds ``[n]``.
       status: the decoded `Status`.
       steps: number of steps taken.
-      dt: the time step used.
+      dt: the time step: the fixed step, or for an adaptive run (`Model.time_step`) the mean
+        step (simulated time / steps).
+      dt_min, dt_max: the smallest and largest time step taken.
       wall_time: seconds of wall-clock time, compilation included.
       compile_time: seconds spent compiling during this call.
       compile_count: number of XLA compilations during this call.
@@ -61,6 +63,8 @@ class Result:
     state: State
     params: Params
     scene: Any
+    dt_min: float = float("nan")
+    dt_max: float = float("nan")
 
 
 @jax.tree_util.register_dataclass
@@ -91,7 +95,9 @@ class SweepResult:
         good state).
       params: the members' `Params` (leaves ``[B]``, NumPy).
       status: one `Status` per member.
-      steps: steps taken per member ``[B]``; dt: time step per member ``[B]``.
+      steps: steps taken per member ``[B]``; dt: time step per member ``[B]`` (the fixed step,
+        or for an adaptive run its mean); dt_min, dt_max: the smallest and largest step taken
+        per member ``[B]``.
       wall_time, compile_time, compile_count: for the whole sweep.
       neighbor_regrowths: reallocations of the shared neighbour capacity.
       kind: particle kinds ``[n]``.
@@ -108,6 +114,8 @@ class SweepResult:
     compile_count: int
     neighbor_regrowths: int
     kind: np.ndarray
+    dt_min: np.ndarray | None = None
+    dt_max: np.ndarray | None = None
 
 
 def decode_status(code, fail_step, t, fail_particle) -> Status:

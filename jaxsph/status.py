@@ -21,6 +21,7 @@ class StatusFlag(enum.IntFlag):
     ESCAPE = 4
     TIMESTEP = 8
     NEIGHBOR_OVERFLOW = 16
+    STEP_LIMIT = 32
 
     @property
     def message(self) -> str:
@@ -33,10 +34,12 @@ _MESSAGES = {
     StatusFlag.ESCAPE: "a fluid particle left the domain",
     StatusFlag.TIMESTEP: "the time step exceeds the acoustic/viscous/force stability limit",
     StatusFlag.NEIGHBOR_OVERFLOW: "neighbour list overflow (capacity too small)",
+    StatusFlag.STEP_LIMIT: "the adaptive time step collapsed: max_steps steps did not reach the frame time",
 }
 
 # Bits that end a run; an overflow only asks the host to grow the list and rerun the chunk.
-FAILURE_MASK = int(StatusFlag.NONFINITE | StatusFlag.DENSITY | StatusFlag.ESCAPE | StatusFlag.TIMESTEP)
+FAILURE_MASK = int(StatusFlag.NONFINITE | StatusFlag.DENSITY | StatusFlag.ESCAPE | StatusFlag.TIMESTEP
+                   | StatusFlag.STEP_LIMIT)
 
 
 @dataclasses.dataclass(frozen=True)

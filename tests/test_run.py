@@ -313,3 +313,64 @@ def test_taylor_green_in_3d_follows_the_extruded_exact_solution():
     assert res.frames.x.shape[-1] == 3
     assert abs(ratio - 1.0) < 0.05
     assert np.max(np.abs(v[:, 2])) < 1e-5
+
+
+@pytest.fixture(scope="module")
+def accelerating_dam_break():
+    """A dam break with a soft equation of state (c0 = 14.5 m/s against a free-fall speed of
+    6.3 m/s): a dt fixed from the initial state, where the water is at rest, exceeds the
+    stability limit once the column runs."""
+    scene = js.scenes.dam_break(dx=1 / 10, dtype=np.float64)
+    scene = scene.replace(params=scene.params.replace(stiffness=3.0e4))
+    return scene, 2.0 * scene.meta["time_scale"]
+
+
+def test_a_time_step_fixed_at_the_start_fails_where_the_adaptive_one_holds(accelerating_dam_break):
+    scene, t_end = accelerating_dam_break
+    fixed = js.simulate(scene, t_end=t_end, n_frames=5, throw=False)
+    assert fixed.status.flags == [js.StatusFlag.TIMESTEP]
+    adaptive = scene.replace(model=scene.model.replace(time_step="adaptive"))
+    res = js.simulate(adaptive, t_end=t_end, n_frames=5)
+    assert res.status.ok
+    np.testing.assert_allclose(res.frames.t, np.linspace(0.0, t_end, 5), rtol=0, atol=0)
+    # dt follows the state: it shrinks as the column accelerates, and the mean lies between.
+    assert res.dt_min < res.dt <= res.dt_max and res.dt_max / res.dt_min > 1.3
+    assert res.dt_max <= fixed.dt * 1.01
+    assert res.dt * res.steps == pytest.approx(t_end, rel=1e-12)
+
+
+def test_adaptive_steps_keep_within_the_limit_and_land_on_the_frames(tgv_small):
+    """Each adaptive step is at most the limit of the state it starts from, so a run at rest
+    takes the initial rule's step count; a positive Params.dt keeps a fixed step."""
+    adaptive = tgv_small.replace(model=tgv_small.model.replace(time_step="adaptive"))
+    res = js.simulate(adaptive, t_end=0.07, n_frames=8)
+    initial = js.simulate(tgv_small, t_end=0.07, n_frames=8)
+    np.testing.assert_allclose(res.frames.t, initial.frames.t, rtol=0, atol=0)
+    assert res.steps >= initial.steps and res.status.ok
+    np.testing.assert_allclose(res.frames.v, initial.frames.v, rtol=0, atol=2e-3)
+    given = js.simulate(adaptive.replace(params=adaptive.params.replace(dt=1e-3)), t_end=0.07, n_frames=8)
+    assert given.steps == 70 and given.dt_min == pytest.approx(1e-3) and given.dt_max == pytest.approx(1e-3)
+
+
+def test_adaptive_sweep_members_each_take_their_own_steps(tgv_small):
+    adaptive = tgv_small.replace(model=tgv_small.model.replace(time_step="adaptive"))
+    nus = [0.01, 2.0]  # the viscous limit binds for the second member
+    sw = js.sweep(adaptive, t_end=0.02, n_frames=3, nu=nus)
+    assert all(s.ok for s in sw.status) and sw.steps[1] > sw.steps[0]
+    for i, nu in enumerate(nus):
+        solo = js.simulate(adaptive.replace(params=adaptive.params.replace(nu=nu)), t_end=0.02, n_frames=3)
+        assert sw.steps[i] == solo.steps
+        np.testing.assert_allclose(sw.frames.v[i], solo.frames.v, rtol=0, atol=1e-12)
+        assert sw.dt_min[i] == pytest.approx(solo.dt_min) and sw.dt_max[i] == pytest.approx(solo.dt_max)
+
+
+def test_adaptive_interval_that_does_not_end_within_its_bound_stops_with_the_step_limit(tgv_small):
+    adaptive = tgv_small.replace(model=tgv_small.model.replace(time_step="adaptive"))
+    sim = js.make_simulation(adaptive)
+    state, params = sim.prepare(adaptive.state, adaptive.params)
+    carry = sim.init(state, params)
+    limit = float(sim.dt_limit(carry, params))
+    out = sim.chunk(carry, params, jnp.asarray(0.0), jnp.int32(3), jnp.asarray(10.0 * limit))
+    assert int(out.status) == int(js.StatusFlag.STEP_LIMIT) and int(out.step) == 3
+    assert not js.Status(int(out.status)).ok and "did not reach the frame time" in js.Status(int(out.status)).message
+    assert float(out.t) == pytest.approx(3 * float(out.dt_max), rel=0.2)

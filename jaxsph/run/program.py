@@ -44,6 +44,7 @@ from jaxsph.model import State
 from jaxsph.kernels import get_kernel
 from jaxsph.neighbors import NeighborConfig, allocate, make_neighbor_fn, make_space, pair_geometry, to_box
 from jaxsph.rhs import make_rhs, row_blocks
+from jaxsph.status import StatusFlag
 from jaxsph.terms import PairData, model_terms
 from jaxsph.timestep import stable_dt
 
@@ -53,9 +54,16 @@ _AXIS = "batch"  # the mesh axis a sweep's members are split over
 _MEMBERS = "members"  # the vmapped axis inside a group of members
 
 
-def make_chunk(step, axis_name=None):
-    """``chunk(carry, params, dt, n_steps, t_frame)``: up to ``n_steps`` steps, stopping early
-    on a failure, then the clock set to the frame time (un-jitted).
+def make_chunk(step, axis_name=None, limit=None):
+    """``chunk(carry, params, dt, n_steps, t_frame)``: the steps of one frame interval,
+    stopping early on a failure, then the clock set to the frame time (un-jitted).
+
+    Fixed step (``limit`` None): ``n_steps`` steps of ``dt``. Adaptive (``limit(carry,
+    params)`` the stability limit of a carry): before each step, dt is the time left to
+    ``t_frame`` spread evenly over the fewest steps within the current limit, so the last
+    step lands on the frame time; ``n_steps`` is a bound, and an interval that does not
+    end within it sets `StatusFlag.STEP_LIMIT`. A member whose ``Params.dt`` is positive
+    still takes ``n_steps`` steps of ``dt``.
 
     With ``axis_name`` (the vmapped axis of a sweep) the loop's condition is taken across the
     batch (``lax.psum``): the loop runs while any member still has steps to take and each
@@ -63,7 +71,7 @@ def make_chunk(step, axis_name=None):
     make `vmap` select the whole carry, neighbour list included, after every step.
     """
 
-    def chunk(carry: Carry, params, dt, n_steps, t_frame):
+    def fixed(carry, params, dt, n_steps):
         def running(i, cr):
             return (i < n_steps) & (cr.status == 0)
 
@@ -79,10 +87,60 @@ def make_chunk(step, axis_name=None):
                 return i + 1, step(cr, params, dt)
             return i + 1, step(cr, params, dt, active=i < n_steps)
 
-        _, carry = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry))
+        _, out = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry))
+        taken = (out.step > carry.step) & (dt > 0)  # the dt = 0 start is not a time step
+        return out, jnp.where(taken, dt, jnp.inf), jnp.where(taken, dt, 0.0), jnp.ones((), bool)
+
+    def adaptive(carry, params, dt, n_steps, t_frame):
+        def running(c):
+            i, cr, done = c[:3]
+            return (i < n_steps) & (cr.status == 0) & ~done
+
+        def cond(c):
+            if axis_name is None:
+                return running(c)
+            return jax.lax.psum(running(c).astype(jnp.int32), axis_name) > 0
+
+        def body(c):
+            i, cr, done, low, high = c
+            # The time left, spread evenly over the fewest steps within the current limit; a
+            # positive Params.dt keeps the fixed step.
+            left = t_frame - cr.t
+            count = jnp.maximum(jnp.ceil(left / limit(cr, params)), 1.0)
+            given = params.dt > 0
+            step_dt = jnp.where(given, dt, left / count).astype(cr.t.dtype)
+            last = jnp.where(given, i + 1 >= n_steps, count <= 1.0)
+            if axis_name is None:
+                new, active = step(cr, params, step_dt), True
+            else:
+                active = running(c)
+                new = step(cr, params, step_dt, active=active)
+            taken = (new.step > cr.step) & (step_dt > 0)
+            return (i + 1, new, done | (active & last), jnp.where(taken, jnp.minimum(low, step_dt), low),
+                    jnp.where(taken, jnp.maximum(high, step_dt), high))
+
+        start = (jnp.zeros((), jnp.int32), carry, jnp.zeros((), bool),
+                 jnp.full((), jnp.inf, carry.t.dtype), jnp.zeros((), carry.t.dtype))
+        _, out, done, low, high = jax.lax.while_loop(cond, body, start)
+        return out, low, high, done | (params.dt > 0)
+
+    def chunk(carry: Carry, params, dt, n_steps, t_frame):
+        t_frame = t_frame.astype(carry.t.dtype)
+        # The step leaves the dt record alone; the loop keeps it outside its own state.
+        inner = dataclasses.replace(carry, dt_min=None, dt_max=None)
+        if limit is None:
+            out, low, high, done = fixed(inner, params, dt, n_steps)
+        else:
+            out, low, high, done = adaptive(inner, params, dt, n_steps, t_frame)
+        short = (out.status == 0) & ~done  # an adaptive interval that ran out of steps
+        status = out.status | jnp.where(short, int(StatusFlag.STEP_LIMIT), 0)
         # Land exactly on the frame time (the clock accumulates dt in floating point).
-        t = jnp.where(carry.status == 0, t_frame.astype(carry.t.dtype), carry.t)
-        return dataclasses.replace(carry, t=t)
+        return dataclasses.replace(
+            out, status=status, fail_step=jnp.where(short, out.step, out.fail_step),
+            t=jnp.where(status == 0, t_frame, out.t),
+            dt_min=jnp.minimum(carry.dt_min, low).astype(carry.dt_min.dtype),
+            dt_max=jnp.maximum(carry.dt_max, high).astype(carry.dt_max.dtype),
+        )
 
     return chunk
 
@@ -131,8 +189,9 @@ def _programs(model, terms, sp, rows, members, threshold_sq):
     option under the same name builds a new program.
     """
     del terms  # a key only: make_step reads the registry again
+    limit = dt_limit(model) if model.time_step == "adaptive" else None
     if members is None:
-        return jit(make_chunk(make_step(model, sp, rows=rows))), jit(dt_limit(model))
+        return jit(make_chunk(make_step(model, sp, rows=rows), limit=limit)), jit(dt_limit(model))
     box = jnp.asarray(sp.box, dtype=sp.dtype)
 
     def update(nbrs, x):
@@ -152,7 +211,7 @@ def _programs(model, terms, sp, rows, members, threshold_sq):
 
     if members.width == 1:
         # One member per device runs the solo program (its own neighbour update).
-        solo = make_chunk(make_step(model, sp, rows=rows))
+        solo = make_chunk(make_step(model, sp, rows=rows), limit=limit)
 
         def local(carry, params, dt, n_steps, t_frame):
             squeeze = functools.partial(jax.tree_util.tree_map, lambda a: a[0])
@@ -160,7 +219,8 @@ def _programs(model, terms, sp, rows, members, threshold_sq):
             return jax.tree_util.tree_map(lambda a: a[None], out)
     else:
         step = make_step(model, sp, neighbor_update=update, rows=rows)
-        local = jax.vmap(make_chunk(step, axis_name=_MEMBERS), in_axes=(0, 0, 0, 0, None), axis_name=_MEMBERS)
+        local = jax.vmap(make_chunk(step, axis_name=_MEMBERS, limit=limit), in_axes=(0, 0, 0, 0, None),
+                         axis_name=_MEMBERS)
     if members.mesh is not None:
         spec = PartitionSpec(_AXIS)
         local = jax.shard_map(local, mesh=members.mesh, in_specs=(spec, spec, spec, spec, PartitionSpec()),
@@ -307,8 +367,11 @@ class Simulation:
         """EOS pressure of frame densities, through one compiled call (for a sweep's
         simulation, ``rho`` ``[B, ...]`` with ``params`` leaves ``[B]``)."""
         batched = self.members is not None
-        params = jax.tree_util.tree_map(jnp.asarray, params)
-        return np.asarray(_pressure_program(self.model.eos, batched)(jnp.asarray(rho), params))
+        # Host arrays go straight to the compiled call (converting them first with jnp.asarray
+        # would compile a small program per shape).
+        params = jax.tree_util.tree_map(lambda a: a if isinstance(a, jax.Array) else np.asarray(a), params)
+        rho = rho if isinstance(rho, jax.Array) else np.asarray(rho)
+        return np.asarray(_pressure_program(self.model.eos, batched)(rho, params))
 
 
 def make_simulation(scene, neighbors: NeighborConfig | None = None, *, members: Members | None = None) -> Simulation:

@@ -121,10 +121,13 @@ def simulate(
         state, params = sim.prepare(scene.state, scene.params)
         carry = sim.init(state, params)
         interval = float(t_end) / max(int(n_frames) - 1, 1)
+        adaptive = model.time_step == "adaptive" and not float(params.dt) > 0
         dt_max = float(params.dt) if float(params.dt) > 0 else float(sim.dt_limit(carry, params))
         dt, n_sub = steps_per_interval(interval, dt_max)
         dt = float(dt)
         check_step_count(int(n_sub) * max(int(n_frames) - 1, 1), dt, t_end, max_steps)
+        if adaptive:  # the bound on one interval's steps; dt is chosen in the loop
+            n_sub = max_steps
 
         keep = keep_frames or checkpoint is not None
         store = FrameStore(keep_all=keep)
@@ -162,6 +165,10 @@ def simulate(
     wall = time.perf_counter() - start
 
     status = decode_status(carry.status, carry.fail_step, carry.t, carry.fail_particle)
+    steps = int(carry.step)
+    if adaptive:
+        dt = float(carry.t) / steps if steps else dt
+    dt_min, dt_max = (float(carry.dt_min), float(carry.dt_max)) if steps else (dt, dt)
     host = jax.device_get([s[0] for s in store.states])
     empty = np.zeros((0,) + state.x.shape), np.zeros((0, state.n))
     rho = np.stack([s.rho for s in host]) if host else empty[1]
@@ -173,7 +180,7 @@ def simulate(
         p=sim.pressure(rho, params) if host else empty[1],
     )
     result = Result(
-        frames=frames, kind=np.asarray(state.kind), status=status, steps=int(carry.step), dt=dt,
+        frames=frames, kind=np.asarray(state.kind), status=status, steps=steps, dt=dt, dt_min=dt_min, dt_max=dt_max,
         wall_time=wall, compile_time=timer.total, compile_count=timer.count, neighbor_regrowths=n_regrow,
         state=carry.state, params=params, scene=scene,
     )
@@ -184,8 +191,8 @@ def simulate(
         where = f"particle {particle} at x = {np.asarray(carry.state.x[particle])}" if particle >= 0 else "the whole system"
         failure = SimulationError(
             f"simulation failed at step {status.step} (t = {status.time:.6g} s): {status.message}; "
-            f"first failing: {where}; dt used {dt:.4g} s, the stability limits allow {stable:.4g} s "
-            f"at the last good state",
+            f"first failing: {where}; dt used {_dt_words(dt, dt_min, dt_max)}, the stability limits allow "
+            f"{stable:.4g} s at the last good state",
             status=status, step=status.step, time=status.time, particle=particle,
             stable_dt=stable, result=result,
         )
@@ -197,6 +204,10 @@ def simulate(
     if failure is not None and throw:
         raise failure
     return result
+
+
+def _dt_words(dt, dt_min, dt_max) -> str:
+    return f"{dt:.4g} s" if dt_min == dt_max else f"{dt_min:.4g}-{dt_max:.4g} s"
 
 
 def check_step_count(steps: int, dt: float, t_end, max_steps: int) -> None:

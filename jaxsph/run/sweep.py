@@ -190,6 +190,7 @@ def sweep(
         nbrs0 = sim.allocate(state0.x)
         host_batch = jax.tree_util.tree_map(lambda a: np.asarray(a, dtype=sim.dtype), batch)
         frames_x, frames_v, frames_rho, valid_all, statuses, steps_all, dts = [], [], [], [], [], [], []
+        lows, highs = [], []
         regrowths = 0
         n_batches = math.ceil(count / size)
         for b0 in range(0, count, size):
@@ -204,6 +205,8 @@ def sweep(
             dt, n_sub = steps_per_interval(interval, np.where(given > 0, given, limits))
             worst = int(np.argmax(n_sub))
             check_step_count(int(n_sub[worst]) * max(int(n_frames) - 1, 1), float(dt[worst]), t_end, max_steps)
+            adaptive = (given <= 0) & (scene.model.time_step == "adaptive")
+            n_sub = np.where(adaptive, max_steps, n_sub).astype(np.int32)  # adaptive: a bound per interval
             for k, g in enumerate(groups):
                 part = slice(k * group, (k + 1) * group)
                 g.dt, g.n_steps = members.shard((dt[part].astype(sim.dtype), n_sub[part]))
@@ -230,11 +233,16 @@ def sweep(
             frames_v.append(stacked("v"))
             frames_rho.append(stacked("rho"))
             valid_all.append(np.stack(store.ok, axis=1)[:keep])
-            final = jax.device_get([(c.status, c.fail_step, c.t, c.fail_particle, c.step) for c in carries])
-            code, fail_step, t_fail, particle, steps = (np.concatenate(col)[:keep] for col in _zip(*final))
+            final = jax.device_get([(c.status, c.fail_step, c.t, c.fail_particle, c.step, c.dt_min, c.dt_max)
+                                    for c in carries])
+            code, fail_step, t_fail, particle, steps, low, high = (np.concatenate(col)[:keep] for col in _zip(*final))
             statuses.extend(decode_status(*member) for member in _zip(code, fail_step, t_fail, particle))
             steps_all.append(steps)
-            dts.append(dt[:keep])
+            reached = np.asarray(t_fail, float)
+            mean = np.where(steps > 0, reached / np.maximum(steps, 1), dt[:keep])
+            dts.append(np.where(adaptive[:keep], mean, dt[:keep]))
+            lows.append(np.where(steps > 0, low, dts[-1]))
+            highs.append(np.where(steps > 0, high, dts[-1]))
         rho = np.concatenate(frames_rho)
         p = sim.pressure(rho, host_batch)
     frames = Frames(t=frame_times(t_end, n_frames), x=np.concatenate(frames_x),
@@ -243,5 +251,5 @@ def sweep(
         frames=frames, valid=np.concatenate(valid_all), params=host_batch, status=statuses,
         steps=np.concatenate(steps_all), dt=np.concatenate(dts), wall_time=time.perf_counter() - start,
         compile_time=timer.total, compile_count=timer.count, neighbor_regrowths=regrowths,
-        kind=np.asarray(scene.state.kind),
+        kind=np.asarray(scene.state.kind), dt_min=np.concatenate(lows), dt_max=np.concatenate(highs),
     )
