@@ -142,12 +142,27 @@ def checkpoint_memory(n_steps=1000, save_every=50, nx=16):
                 temp_bytes=out)
 
 
+def _peak_rss() -> int:
+    """This process's peak resident memory (bytes): VmHWM, the high-water mark of its own
+    address space. (getrusage's ru_maxrss would also count what a parent held when it
+    started this process: Linux keeps the larger of the two across fork and exec.)"""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
 def bench_dam_break_2d(n_per_a=50, T_end=3.0, cfl=None, skin=None):
     """The 2D dam break at dx = a/n to T = T_end (float32, default model): wall time with and
     without compilation, particle-steps/s, steps per simulated second, peak memory.
 
     ``cfl`` and ``skin`` replace `Params.cfl` and the neighbour skin (None: the defaults)."""
-    import resource
 
     scene = js.scenes.dam_break(dx=1.0 / n_per_a, dtype=np.float32)
     if cfl is not None:
@@ -162,7 +177,7 @@ def bench_dam_break_2d(n_per_a=50, T_end=3.0, cfl=None, skin=None):
         T_end=T_end, t_end_s=t_end, steps=res.steps, wall_time_s=res.wall_time, compile_time_s=res.compile_time,
         run_time_s=res.wall_time - res.compile_time, steps_per_simulated_s=res.steps / t_end,
         particle_steps_per_s=res.steps * n / (res.wall_time - res.compile_time), status=res.status.message,
-        peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+        peak_rss_bytes=_peak_rss(),
     )
 
 
@@ -171,8 +186,6 @@ def bench_dam_break_3d(n_per_a=40, n_steps=40):
     (about 90 neighbour slots; Wendland C2 with h = 3·dx needs about 390 and more than 19 GB
     at this size): particle-steps/s of ``n_steps`` warm steps and the peak memory of the
     process (run it in a fresh process)."""
-    import resource
-
     model = js.Model(dim=3, kernel="cubic_spline", density="continuity", eos="tait", viscosity="monaghan",
                      walls="no_slip", gravity=True, density_diffusion=True)
     scene = js.scenes.dam_break(dx=1.0 / n_per_a, dim=3, dtype=np.float32, model=model, h_over_dx=2.0)
@@ -184,7 +197,7 @@ def bench_dam_break_3d(n_per_a=40, n_steps=40):
     return dict(
         scene="dam_break_3d", dx_over_a=1.0 / n_per_a, particles=n, fluid=int(np.sum(res.kind == js.FLUID)),
         steps=res.steps, particle_steps_per_s=res.steps * n / res.wall_time, steps_per_simulated_s=1.0 / dt,
-        peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+        peak_rss_bytes=_peak_rss(),
     )
 
 
@@ -196,32 +209,38 @@ def _memory(row) -> str:
 
 
 def table(data) -> str:
-    """The README's speed table (Markdown) from one benchmark.json."""
+    """The README's speed tables (Markdown) from benchmark.json: the throughput of the
+    Taylor–Green loop and of sweeps, and the dam breaks' wall time and memory (each table
+    one run of its part)."""
     info = data["info"]
-    rows = ["| case | particles | M particle-steps/s | wall time | compiling | peak memory |",
-            "| --- | --- | --- | --- | --- | --- |"]
+    head = ["| case | particles | M particle-steps/s | compiling |", "| --- | --- | --- | --- |"]
+    rows = list(head)
     for r in data.get("taylor_green", []):
         rows.append(f"| Taylor–Green 2D, seed physics, nx = {r['nx']}, {r['dtype']} | {r['particles']:,} | "
-                    f"{r['particle_steps_per_s'] / 1e6:.2f} | warm run | {r['compile_time_s']:.1f} s | – |")
+                    f"{r['particle_steps_per_s'] / 1e6:.2f} | {r['compile_time_s']:.1f} s |")
     for r in data.get("sweep", []):
         width = "" if r["vectorize"] == "default" else f", vectorize = {r['vectorize']}"
         rows.append(f"| sweep of {r['members']} Taylor–Green members (nx = {r['nx']}{width}), per member | "
-                    f"{r['particles']:,} | {r['member_particle_steps_per_s'] / 1e6:.2f} (solo runs "
-                    f"{r['solo_particle_steps_per_s'] / 1e6:.2f}) | warm run | {r['compile_time_s']:.1f} s | – |")
+                    f"{r['particles']:,} | {r['member_particle_steps_per_s'] / 1e6:.2f} (solo runs of the same "
+                    f"members {r['solo_particle_steps_per_s'] / 1e6:.2f}) | {r['compile_time_s']:.1f} s |")
+    dams = ["| case | particles | M particle-steps/s | wall time | compiling | peak memory |",
+            "| --- | --- | --- | --- | --- | --- |"]
     for r in data.get("dam_break", []):
         if "T_end" in r:
             setting = "defaults" if r["cfl"] == 0.125 and r["skin"] == 0.4 else f"cfl {r['cfl']}, skin {r['skin']} h"
             runs = ", ".join(f"{w:.1f}" for w in r["wall_time_s_runs"])
-            rows.append(f"| dam break 2D, dx = a/{round(1 / r['dx_over_a'])}, to T = {r['T_end']:g}, {setting} | "
+            dams.append(f"| dam break 2D, dx = a/{round(1 / r['dx_over_a'])}, to T = {r['T_end']:g}, {setting} | "
                         f"{r['particles']:,} | {r['particle_steps_per_s'] / 1e6:.2f} | {r['wall_time_s']:.1f} s "
-                        f"(median of {runs} s, fresh processes) | {r['compile_time_s']:.1f} s | "
-                        f"{_memory(r)} |")
+                        f"(median of {runs} s, fresh processes) | {r['compile_time_s']:.1f} s | {_memory(r)} |")
         else:
-            rows.append(f"| dam break 3D, dx = a/{round(1 / r['dx_over_a'])}, cubic spline | {r['particles']:,} | "
+            dams.append(f"| dam break 3D, dx = a/{round(1 / r['dx_over_a'])}, cubic spline | {r['particles']:,} | "
                         f"{r['particle_steps_per_s'] / 1e6:.2f} | – | – | {_memory(r)} |")
-    head = (f"`python experiments/benchmark.py` on {info['cpus']} CPU cores ({info['machine']}, JAX {info['jax']}, "
-            f"backend {info['backend']}), one run, written to `experiments/results/benchmark.json`:")
-    return head + "\n\n" + "\n".join(rows)
+    machine = f"{info['cpus']} CPU cores ({info['machine']}, JAX {info['jax']}, backend {info['backend']})"
+    return (f"On {machine}; each table is one run of its part of `python experiments/benchmark.py` "
+            "(stored in `experiments/results/benchmark.json`). Warm runs of the compiled loop, compilation "
+            "apart:\n\n" + "\n".join(rows)
+            + "\n\nThe dam breaks (`--only dam_break`): a cold `simulate` call per fresh process, every "
+            "first-call cost included, and the process's peak memory:\n\n" + "\n".join(dams))
 
 
 def main(argv=None):
