@@ -231,9 +231,10 @@ def test_the_controls_still_run(tg):
     assert int(traj.status) == 0
 
 
-def test_the_corpus_is_large(tg):
+def test_the_corpus_is_large():
+    """The parametrized tables alone hold the corpus (the single-case tests come on top)."""
     api = (len(PARAM_CASES) + len(RUN_CASES) + len(NEIGHBOR_CASES) + len(ROLLOUT_CASES) + len(SCENE_CASES)
-           + len(SWEEP_CASES) + 4 + 1 + 3 + 2)
+           + len(SWEEP_CASES))
     assert api >= 80 and len(CLI_CASES) >= 25
 
 
