@@ -2,9 +2,9 @@
 
 Taylor–Green 2D with the seed's physics (cubic spline, h = 2·dx, about 12 neighbours; summation
 density, linear EOS, Morris viscosity, leapfrog), at nx = 50, 100, 200, 400 and 800, float32 and
-float64 (nx = 800 in float32 only). For each case it reports particles, particle-steps/s of a
-warm run (compilation excluded), the compile time of the first run, and the share of the step
-spent on the neighbour list (the skin check plus the rebuilds it triggers), found by updating
+float64 (nx = 800 in float32 only). For each case it reports particles, particle-steps/s of the
+steps alone (the difference of warm runs of n and 2n steps, three of each), the fixed cost of a
+call, the compile time of the first run, and the share of the step spent on the neighbour list (the skin check plus the rebuilds it triggers), found by updating
 the list alone along the positions of a real trajectory. With ``--numba-python`` (an
 interpreter that has numba) it runs the hand-written numba step of the same physics
 (``--numba-script``, ``limit_numba.py``) right after each float32 size from nx = 100 and
@@ -83,21 +83,31 @@ def _neighbor_update_time(scene, n_steps):
     return (time.perf_counter() - t0) / n_steps
 
 
-def bench_tgv(nx, dtype, n_steps):
+def bench_tgv(nx, dtype, n_steps, repeats=3):
+    """2D Taylor–Green with the seed physics at nx² particles: particle-steps/s of the steps
+    alone (warm runs of ``n_steps`` and 2·``n_steps`` steps, ``repeats`` of each in turn; the
+    difference of their medians, so that the fixed cost of a call cancels, as the numba
+    reference times its steps alone), that fixed cost, the compile time of the first run and
+    the neighbour list's share of the step."""
     scene = js.scenes.taylor_green(nx=nx, reynolds=100.0, model=SEED_MODEL, h_over_dx=2.0, dtype=dtype)
     # The acoustic limit C h/(c0 + U) of the scene, c0 = 10 U.
     dt = float(scene.params.cfl) * float(scene.params.h) / (scene.meta["c0"] + scene.meta["u0"])
     scene = scene.replace(params=scene.params.replace(dt=dt))
-    t_end = dt * n_steps
-    cold = js.simulate(scene, t_end=t_end, n_frames=2)
-    warm = js.simulate(scene, t_end=t_end, n_frames=2)
+    cold = js.simulate(scene, t_end=dt * n_steps, n_frames=2)
+    short, long = [], []
+    for _ in range(repeats):
+        short.append(js.simulate(scene, t_end=dt * n_steps, n_frames=2))
+        long.append(js.simulate(scene, t_end=2 * dt * n_steps, n_frames=2))
+    t_short = float(np.median([r.wall_time for r in short]))
+    t_long = float(np.median([r.wall_time for r in long]))
+    steps = long[0].steps - short[0].steps
     n = scene.state.n
-    rate = warm.steps * n / warm.wall_time
-    share = _neighbor_update_time(scene, n_steps) / (warm.wall_time / warm.steps)
+    rate = steps * n / (t_long - t_short)
+    share = _neighbor_update_time(scene, n_steps) / ((t_long - t_short) / steps)
     return dict(
-        scene="taylor_green_2d", nx=nx, dtype=np.dtype(dtype).name, particles=n, steps=warm.steps,
+        scene="taylor_green_2d", nx=nx, dtype=np.dtype(dtype).name, particles=n, steps=steps,
         particle_steps_per_s=rate, ns_per_particle_step=1e9 / rate,
-        compile_time_s=cold.compile_time, neighbor_share=share,
+        call_overhead_s=max(0.0, 2 * t_short - t_long), compile_time_s=cold.compile_time, neighbor_share=share,
     )
 
 
@@ -250,20 +260,22 @@ def table(data) -> str:
     Taylor–Green loop and of sweeps, and the dam breaks' wall time and memory (each table
     one run of its part)."""
     info = data["info"]
-    head = ["| case | particles | M particle-steps/s | compiling |", "| --- | --- | --- | --- |"]
-    rows = list(head)
+    rows = ["| case | particles | M particle-steps/s | ns per particle-step | numba step, M/s | jaxsph / numba "
+            "| fixed cost of a call | compiling |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in data.get("taylor_green", []):
-        numba = ""
-        if "ratio_to_numba" in r:
-            numba = (f" (numba step {r['numba_particle_steps_per_s'] / 1e6:.2f}, ratio "
-                     f"{r['ratio_to_numba']:.2f})")
+        numba = ("– | –" if "ratio_to_numba" not in r else
+                 f"{r['numba_particle_steps_per_s'] / 1e6:.2f} | {r['ratio_to_numba']:.2f}")
+        overhead = f"{r['call_overhead_s']:.2f} s" if "call_overhead_s" in r else "–"
         rows.append(f"| Taylor–Green 2D, seed physics, nx = {r['nx']}, {r['dtype']} | {r['particles']:,} | "
-                    f"{r['particle_steps_per_s'] / 1e6:.2f}{numba} | {r['compile_time_s']:.1f} s |")
+                    f"{r['particle_steps_per_s'] / 1e6:.2f} | {r['ns_per_particle_step']:.0f} | {numba} | {overhead} | "
+                    f"{r['compile_time_s']:.1f} s |")
+    sweeps = ["| case | particles | M member-particle-steps/s | solo runs of the same members | compiling |",
+              "| --- | --- | --- | --- | --- |"]
     for r in data.get("sweep", []):
         width = "" if r["vectorize"] == "default" else f", vectorize = {r['vectorize']}"
-        rows.append(f"| sweep of {r['members']} Taylor–Green members (nx = {r['nx']}{width}), per member | "
-                    f"{r['particles']:,} | {r['member_particle_steps_per_s'] / 1e6:.2f} (solo runs of the same "
-                    f"members {r['solo_particle_steps_per_s'] / 1e6:.2f}) | {r['compile_time_s']:.1f} s |")
+        sweeps.append(f"| sweep of {r['members']} Taylor–Green members (nx = {r['nx']}{width}), per member | "
+                      f"{r['particles']:,} | {r['member_particle_steps_per_s'] / 1e6:.2f} | "
+                      f"{r['solo_particle_steps_per_s'] / 1e6:.2f} | {r['compile_time_s']:.1f} s |")
     dams = ["| case | particles | M particle-steps/s | wall time | compiling | peak memory |",
             "| --- | --- | --- | --- | --- | --- |"]
     for r in data.get("dam_break", []):
@@ -281,8 +293,12 @@ def table(data) -> str:
                     f"{r['particle_steps_per_s'] / 1e6:.2f} | – | {r['compile_time_s']:.1f} s | {_memory(r)} |")
     machine = f"{info['cpus']} CPU cores ({info['machine']}, JAX {info['jax']}, backend {info['backend']})"
     return (f"On {machine}; each table is one run of its part of `python experiments/benchmark.py` "
-            "(stored in `experiments/results/benchmark.json`). Warm runs of the compiled loop, compilation "
-            "apart:\n\n" + "\n".join(rows)
+            "(stored in `experiments/results/benchmark.json`). 2D Taylor–Green (`--only taylor_green`): the "
+            "steps alone, from the difference of warm runs of n and 2n steps (three of each), and the "
+            "hand-written numba step of the same physics (`limit_numba.py`) run right after each size:\n\n"
+            + "\n".join(rows)
+            + "\n\nSweeps (`--only sweep`): warm runs of the compiled loop, compilation apart:\n\n"
+            + "\n".join(sweeps)
             + "\n\nThe dam breaks (`--only dam_break`: a cold `simulate` call per fresh process, every "
             "first-call cost included) and 3D Taylor–Green (`--only taylor_green_3d`: warm steps, a fresh "
             "process per size), with the process's peak memory:\n\n" + "\n".join(dams))

@@ -12,13 +12,14 @@ differs from jax-md's:
 2. the particles sorted by cell, the cells' counts and starts, and a table ``[cells + 1,
    cell capacity]`` of each cell's particles (the extra row is empty, for the cells beyond a
    wall-bounded edge);
-3. the rows, in cell order, in blocks of ``block`` particles (`lax.map`): each row's
+3. the rows, in cell order, in blocks of about ``candidates`` / (3^d × cell capacity) rows
+   (`lax.map`): each row's
    candidates are the particles of the 3^d cells around its own, with the minimum image on
    periodic axes; those closer than the cut-off are packed into the row's slots (a prefix sum
    and one scatter);
 4. the rows put back in particle order.
 
-Only one block's candidates (block × 3^d × cell capacity) exist at a time, where jax-md's
+Only one block's candidates (about ``candidates`` of them) exist at a time, where jax-md's
 build holds every particle's at once; and each distance is computed once.
 """
 
@@ -35,7 +36,8 @@ from jax_md import partition
 __all__ = ["CellGrid", "CellNeighborFns", "build", "count_neighbors"]
 
 _PEC = partition.PartitionErrorCode
-BLOCK = 4096
+BLOCK_CANDIDATES = 1 << 19
+"""Candidates per block of the build (rows × 3^d × cell capacity)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,10 +108,12 @@ def _sorted_cells(grid: CellGrid, x, cell_capacity: int):
     return ci, order, table, jnp.max(counts)
 
 
-def _blocks(grid: CellGrid, x, ci, order, table, row_fn, block: int):
-    """``row_fn(rows, candidates, r2_mask)`` over the rows in cell order, ``block`` at a time."""
+def _blocks(grid: CellGrid, x, ci, order, table, row_fn, candidates: int):
+    """``row_fn(rows, candidates, r2_mask)`` over the rows in cell order, in blocks of about
+    ``candidates`` candidates (at least 64 rows)."""
     n, d = x.shape
-    block = max(1, min(block, n))
+    per_row = len(grid.offsets()) * table.shape[1]
+    block = max(1, min(max(64, candidates // per_row), n))
     n_blocks = -(-n // block)
     rows = jnp.concatenate([order, jnp.full((n_blocks * block - n,), n, jnp.int32)]).reshape(n_blocks, block)
     xp = jnp.concatenate([x, jnp.zeros((1, d), x.dtype)])
@@ -144,15 +148,15 @@ def _blocks(grid: CellGrid, x, ci, order, table, row_fn, block: int):
     return jax.lax.map(one, rows)
 
 
-def count_neighbors(grid: CellGrid, x, cell_capacity: int, block: int = BLOCK):
+def count_neighbors(grid: CellGrid, x, cell_capacity: int, candidates: int = BLOCK_CANDIDATES):
     """The largest number of neighbours of a particle (traceable; ``cell_capacity`` must hold
     the fullest cell)."""
     ci, order, table, _ = _sorted_cells(grid, x, cell_capacity)
-    counts = _blocks(grid, x, ci, order, table, lambda r, cand, mask: jnp.max(jnp.sum(mask, axis=1)), block)
+    counts = _blocks(grid, x, ci, order, table, lambda r, cand, mask: jnp.max(jnp.sum(mask, axis=1)), candidates)
     return jnp.max(counts)
 
 
-def build(grid: CellGrid, x, cell_capacity: int, capacity: int, block: int = BLOCK):
+def build(grid: CellGrid, x, cell_capacity: int, capacity: int, candidates: int = BLOCK_CANDIDATES):
     """The dense list ``[n, capacity]`` of positions ``x`` (in the box frame) and its error
     code (`partition.PartitionErrorCode` bits: a row or a cell overflowed)."""
     n = x.shape[0]
@@ -168,7 +172,7 @@ def build(grid: CellGrid, x, cell_capacity: int, capacity: int, block: int = BLO
         packed = jnp.full((r.shape[0], capacity + 1), n, jnp.int32).at[rows, slot].set(cand, mode="drop")
         return packed[:, :capacity], jnp.max(cs[:, -1])
 
-    packed, most = _blocks(grid, x, ci, order, table, pack, block)
+    packed, most = _blocks(grid, x, ci, order, table, pack, candidates)
     in_cell_order = packed.reshape(-1, capacity)[:n]
     inverse = jnp.zeros(n, jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
     idx = in_cell_order[inverse]
@@ -186,17 +190,18 @@ class CellNeighborFns:
       skin: the lists are rebuilt once a particle has moved ``skin / 2``.
       capacity_multiplier: head-room of the row and cell capacities over the occupancy found
         at allocation.
-      block: rows per block of the build.
+      candidates: candidates per block of the build.
     """
 
-    def __init__(self, displacement, grid: CellGrid, skin: float, capacity_multiplier: float, block: int = BLOCK):
+    def __init__(self, displacement, grid: CellGrid, skin: float, capacity_multiplier: float,
+                 candidates: int = BLOCK_CANDIDATES):
         self.displacement = displacement
         self.grid = grid
         self.threshold_sq = (0.5 * skin) ** 2
         self.capacity_multiplier = capacity_multiplier
-        self.block = block
-        self._count = jax.jit(lambda x, c: count_neighbors(grid, x, c, block), static_argnums=1)
-        self._build = jax.jit(lambda x, c, k: build(grid, x, c, k, block), static_argnums=(1, 2))
+        self.candidates = candidates
+        self._count = jax.jit(lambda x, c: count_neighbors(grid, x, c, candidates), static_argnums=1)
+        self._build = jax.jit(lambda x, c, k: build(grid, x, c, k, candidates), static_argnums=(1, 2))
 
     def allocate(self, x, extra_capacity: int = 0) -> partition.NeighborList:
         """A new list for positions ``x`` in the box frame (on the host; not under `jit`);
@@ -219,7 +224,7 @@ class CellNeighborFns:
         moved = jnp.max(jnp.sum(d * d, axis=-1)) > self.threshold_sq
 
         def rebuild(nb):
-            idx, code = build(self.grid, x, nb.cell_list_capacity, nb.idx.shape[1], self.block)
+            idx, code = build(self.grid, x, nb.cell_list_capacity, nb.idx.shape[1], self.candidates)
             return self._list(idx, x, code | nb.error.code, nb.cell_list_capacity, nb.idx.shape[1])
 
         return jax.lax.cond(moved, rebuild, lambda nb: nb, nbrs)

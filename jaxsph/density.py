@@ -31,7 +31,8 @@ def density_summation(pairs, m, kernel, h, w=None):
     """ρ_a = m_a W(0, h) + Σ_{b≠a} m_b W(r_ab, h); ``w`` = W_ab ``[n, k]`` if already known."""
     if w is None:
         w = jnp.where(pairs.mask, kernel.w(pairs.r, h), 0.0)
-    return m * kernel.w(jnp.zeros_like(m), h) + jnp.sum(w * gather(m, pairs.idx), axis=1)
+    m_a = own(m, pairs)
+    return m_a * kernel.w(jnp.zeros_like(m_a), h) + jnp.sum(w * gather(m, pairs.idx), axis=1)
 
 
 def continuity_rate(pairs, grad_w, m, v):

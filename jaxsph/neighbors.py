@@ -65,13 +65,14 @@ class Space:
     pad: float
     dtype: str = "float32"
 
-    def pair_displacement(self, x, idx):
-        """x_a − x_b for every neighbour slot, ``[n, d, k]``, wrapped on periodic axes.
+    def pair_displacement(self, x, idx, x_rows=None):
+        """x_a − x_b for every neighbour slot, ``[rows, d, k]``, wrapped on periodic axes.
 
-        The same minimum-image wrap as ``displacement`` (jax-md's ``periodic_displacement``),
-        applied to the whole ``[n, d, k]`` block at once.
+        ``x_rows`` are the positions of the rows of ``idx`` (``x`` itself when None). The same
+        minimum-image wrap as ``displacement`` (jax-md's ``periodic_displacement``), applied
+        to the whole ``[rows, d, k]`` block at once.
         """
-        d = x[:, :, None] - gather_vector(x, idx)
+        d = (x if x_rows is None else x_rows)[:, :, None] - gather_vector(x, idx)
         if not self.domain.any_periodic:
             return d
         box = jnp.asarray(self.box, dtype=x.dtype)[None, :, None]
@@ -222,6 +223,8 @@ class Pairs:
       start: static index of the particle of the first row (0 for the full list; a block of
         rows cut by `row_block` starts later). Per-particle arrays stay whole: their rows for
         the pairs' own particles are `own` (a), their neighbours' values `gather` (b).
+      offset: a traced index added to ``start`` (None for none): the first row of a tile of
+        the list whose place is known only at run time (the right-hand side's tiles).
     """
 
     idx: jax.Array
@@ -229,19 +232,23 @@ class Pairs:
     r: jax.Array
     mask: jax.Array
     start: int = dataclasses.field(default=0, metadata=dict(static=True))
+    offset: jax.Array | None = None
 
 
 def row_block(pairs: Pairs, start: int, stop: int) -> Pairs:
     """The pairs of the particles ``start`` .. ``stop`` − 1 (their rows of ``pairs``)."""
     return Pairs(idx=pairs.idx[start:stop], dx=pairs.dx[start:stop], r=pairs.r[start:stop],
-                 mask=pairs.mask[start:stop], start=pairs.start + start)
+                 mask=pairs.mask[start:stop], start=pairs.start + start, offset=pairs.offset)
 
 
 def own(a, pairs: Pairs):
     """The rows of the per-particle array ``a`` that belong to the pairs' own particles."""
-    if pairs.start == 0 and a.shape[0] == pairs.idx.shape[0]:
+    rows = pairs.idx.shape[0]
+    if pairs.offset is not None:
+        return jax.lax.dynamic_slice_in_dim(a, pairs.offset + pairs.start, rows)
+    if pairs.start == 0 and a.shape[0] == rows:
         return a
-    return jax.lax.slice_in_dim(a, pairs.start, pairs.start + pairs.idx.shape[0])
+    return jax.lax.slice_in_dim(a, pairs.start, pairs.start + rows)
 
 
 def pair_difference(a, pairs: Pairs):
@@ -268,23 +275,26 @@ def pair_sum(coef, vec):
     return jnp.sum(coef[:, None, :] * vec, axis=2)
 
 
-def pair_geometry(displacement, x, idx, h) -> Pairs:
+def pair_geometry(displacement, x, idx, h, offset=None) -> Pairs:
     """Pair vectors and distances for a dense neighbour list ``idx`` ``[n, k]``.
 
     ``displacement`` is a `Space` (fast path) or any jax-md displacement function. Empty
     slots (index n) and pairs beyond the support radius h are masked; their distance is set
-    to h before the square root so that values and gradients stay finite.
+    to h before the square root so that values and gradients stay finite. With ``offset`` (an
+    index, traced or not) ``idx`` holds the rows of the particles ``offset`` ..
+    ``offset + len(idx)`` − 1 only (a tile of the list).
     """
     n = x.shape[0]
     in_list = idx < n
+    x_rows = None if offset is None else jax.lax.dynamic_slice_in_dim(x, offset, idx.shape[0])
     if isinstance(displacement, Space):
-        dx = displacement.pair_displacement(x, idx)
+        dx = displacement.pair_displacement(x, idx, x_rows)
     else:
         xb = x[jnp.minimum(idx, n - 1)]
-        dx = jnp.swapaxes(jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(x, xb), 1, 2)
+        dx = jnp.swapaxes(jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(x if x_rows is None else x_rows, xb), 1, 2)
     r2 = jnp.sum(dx * dx, axis=1)
     h2 = h * h
     r2 = jnp.where(in_list, r2, h2)
     r = jnp.sqrt(jnp.where(r2 > 0, r2, h2))
     mask = in_list & (r2 < h2) & (r2 > 0)
-    return Pairs(idx=idx, dx=dx, r=r, mask=mask)
+    return Pairs(idx=idx, dx=dx, r=r, mask=mask, offset=offset)

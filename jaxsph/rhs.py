@@ -36,9 +36,9 @@ from jaxsph.kernels import get_kernel
 from jaxsph.kinds import FLUID, WALL, kind_block
 from jaxsph.neighbors import gather, pair_geometry
 from jaxsph.terms import Context, PairData, model_terms
-from jaxsph.walls import wall_values
+from jaxsph.walls import wall_rows as wall_rows_values
 
-__all__ = ["Derivatives", "RowBlocks", "make_rhs", "row_blocks"]
+__all__ = ["TILE_SLOTS", "Derivatives", "RowBlocks", "make_rhs", "row_blocks", "tile_rows"]
 
 
 @jax.tree_util.register_dataclass
@@ -86,78 +86,134 @@ def row_blocks(model, kind) -> RowBlocks | None:
     return None if wall is None and fluid is None else RowBlocks(fluid, wall)
 
 
+TILE_SLOTS = 1 << 17
+"""Neighbour slots per tile of a tiled right-hand side (`tile_rows`)."""
+MIN_TILES = 8
+"""A list of fewer tiles than this is evaluated whole."""
+
+
+def tile_rows(n: int, k: int, terms) -> int | None:
+    """Rows per tile of the right-hand side for a list ``[n, k]``, or None to evaluate it whole.
+
+    A model whose terms are all row-local (`terms.ModelTerms.row_local`) evaluates a list of
+    at least `MIN_TILES` tiles of `TILE_SLOTS` slots tile by tile (`lax.map`): each tile's
+    pair geometry and kernel values are made, used and dropped while they are still in
+    cache, instead of arrays ``[n, d, k]`` of the whole list that every pass reads back from
+    memory. The values are those of the whole evaluation.
+    """
+    rows = max(64, TILE_SLOTS // max(k, 1))
+    return rows if terms.row_local and n >= MIN_TILES * rows else None
+
+
 def make_rhs(model, sp, rows: RowBlocks | None = None):
     """Build the right-hand side for ``model`` in the `Space` ``sp`` (see module docstring).
 
     ``rows`` (static `RowBlocks` or None): with a wall block the wall pass runs over those
     rows only (`walls.wall_values`); with a fluid block the density rate and the forces are
     evaluated on the fluid rows only (wall rows get zeros, as they would after masking).
-    The values are those of the full evaluation.
+    Long lists of row-local models are evaluated in tiles (`tile_rows`). The values are those
+    of the full evaluation.
     """
     kernel = get_kernel(model.kernel, model.dim)
     terms = model_terms(model)
     wall_rows = rows.wall if rows is not None else None
     fluid_rows = rows.fluid if rows is not None and terms.row_block else None
 
-    def to_all_rows(a, n):
-        """Per-particle values of the evaluated rows, placed in zeros for all ``n`` rows."""
-        if fluid_rows is None:
-            return a
-        out = jnp.zeros((n,) + a.shape[1:], a.dtype)
-        return jax.lax.dynamic_update_slice(out, a, (fluid_rows[0],) + (0,) * (a.ndim - 1))
-
     def rhs(x, v, rho, m, kind, idx, params, rho_dt=0.0, v_transport=None) -> Derivatives:
         h = params.h
-        pairs = pair_geometry(sp, x, idx, h)
-        f_ab = jnp.where(pairs.mask, kernel.dw_dr_over_r(pairs.r, h), 0.0)
-        w_ab = jnp.where(pairs.mask, kernel.w(pairs.r, h), 0.0) if terms.needs_w else None
-        # Materialise the pair geometry once; otherwise XLA:CPU re-derives it inside each of
-        # the density, force and shift reductions that consume it.
-        pairs, f_ab, w_ab = jax.lax.optimization_barrier((pairs, f_ab, w_ab))
-        everyone = PairData(pairs, f_ab[:, None, :] * pairs.dx, f_ab, w_ab)
-        block = everyone if fluid_rows is None else everyone.rows(*fluid_rows)
+        n, k = idx.shape
+        tile = tile_rows(n, k, terms)
+
+        def pair_data(idx_rows, offset=None):
+            pairs = pair_geometry(sp, x, idx_rows, h, offset)
+            f_ab = jnp.where(pairs.mask, kernel.dw_dr_over_r(pairs.r, h), 0.0)
+            w_ab = jnp.where(pairs.mask, kernel.w(pairs.r, h), 0.0) if terms.needs_w else None
+            # Materialise the pair geometry once; otherwise XLA:CPU re-derives it inside each
+            # of the density, force and shift reductions that consume it.
+            pairs, f_ab, w_ab = jax.lax.optimization_barrier((pairs, f_ab, w_ab))
+            return PairData(pairs, f_ab[:, None, :] * pairs.dx, f_ab, w_ab)
+
+        everyone = pair_data(idx) if tile is None else None
+
+        def over_rows(fn, span):
+            """``fn(data)`` on the `PairData` of the rows ``span`` = (start, stop): one call on
+            the rows of the whole list's data, or one per tile (the last tile ends at stop)."""
+            lo, hi = span
+            if tile is None:
+                return fn(everyone if (lo, hi) == (0, n) else everyone.rows(lo, hi))
+            size = min(tile, hi - lo)
+            count = -(-(hi - lo) // size)
+            if count == 1:
+                return fn(pair_data(idx[lo:hi], lo))
+            starts = jnp.minimum(lo + size * jnp.arange(count, dtype=jnp.int32), hi - size)
+            out = jax.lax.map(lambda s: fn(pair_data(jax.lax.dynamic_slice_in_dim(idx, s, size), s)), starts)
+            overlap = count * size - (hi - lo)  # rows the last tile shares with the one before
+            return jax.tree_util.tree_map(
+                lambda a: jnp.concatenate([a[:-1].reshape((-1,) + a.shape[2:]), a[-1, overlap:]]), out)
+
+        def place(a, span, fill):
+            """Rows ``span`` of a per-particle array: ``a`` there, ``fill`` (``[n, ...]``) elsewhere."""
+            if span == (0, n):
+                return a
+            return jax.lax.dynamic_update_slice(fill, a, (span[0],) + (0,) * (a.ndim - 1))
+
         fluid = kind == FLUID
-        n = x.shape[0]
+        every_row = (0, n)
+        force_rows = fluid_rows or every_row
         # Particles move with the transport velocity when the model has one.
-        ctx = Context(model=model, params=params, kernel=kernel, all=everyone, block=block, x=x, v=v, m=m,
+        ctx = Context(model=model, params=params, kernel=kernel, all=everyone, block=everyone, x=x, v=v, m=m,
                       kind=kind, rho=rho, v_move=v if v_transport is None else v_transport)
 
+        def on(data, c=None):
+            """The context of a span's data: its rows are the block; the tiles are also `all`."""
+            c = ctx if c is None else c
+            return c.replace(block=data, all=everyone if tile is None else data)
+
         if terms.density.summation is not None:
-            rho = terms.density.summation(ctx)
+            rho = over_rows(lambda d: terms.density.summation(on(d)), every_row)
             drho = jnp.zeros_like(rho)
         else:
-            drho = terms.density.rate(ctx)
-            if model.density_diffusion:
-                c0 = eos_lib.sound_speed(model.eos, params.rho0, params)
-                g = params.gravity if model.gravity else None
-                drho = drho + density_lib.density_diffusion_rate(block.pairs, block.f_ab, m, rho, kind, params, c0, g)
-            drho = jnp.where(fluid, to_all_rows(drho, n), 0.0)
+            def rate(d):
+                out = terms.density.rate(on(d))
+                if model.density_diffusion:
+                    c0 = eos_lib.sound_speed(model.eos, params.rho0, params)
+                    g = params.gravity if model.gravity else None
+                    out = out + density_lib.density_diffusion_rate(d.pairs, d.f_ab, m, rho, kind, params, c0, g)
+                return out
+
+            drho = place(over_rows(rate, force_rows), force_rows, jnp.zeros_like(rho))
+            drho = jnp.where(fluid, drho, 0.0)
             rho = rho + rho_dt * drho
 
         p = eos_lib.pressure(model.eos, rho, params)
         v_visc = v
         if terms.walls is not None:
-            wv = wall_values(model, pairs, w_ab, kind, rho, p, v, params, rows=wall_rows,
-                             ghost_velocity=terms.walls.ghost_velocity)
-            rho, p, v_visc = wv.rho, wv.p, wv.v_viscous
+            span = wall_rows or every_row
+            wv = over_rows(lambda d: wall_rows_values(model, d.pairs, d.w, kind, rho, p, v, params,
+                                                      terms.walls.ghost_velocity), span)
+            rho, p, v_visc = place(wv.rho, span, rho), place(wv.p, span, p), place(wv.v_viscous, span, v)
         ctx = ctx.replace(rho=rho, p=p, v_viscous=v_visc)
 
-        # Pair contributions of every term are added first and summed once (see sum_pairs).
-        push_only = None
-        if terms.walls is not None and not model.wall_suction:
-            push_only = gather(kind == WALL, block.pairs.idx)
-        pair_terms = forces.pressure_pairs(block.pairs, block.grad_w, m, rho, p, push_only)
-        if terms.viscosity is not None:
-            pair_terms = pair_terms + terms.viscosity.pairs(ctx)
-        if terms.artificial_viscosity is not None:
-            pair_terms = pair_terms + terms.artificial_viscosity.pairs(ctx)
+        def pair_forces(d):
+            # Pair contributions of every term are added first and summed once (see sum_pairs).
+            c = on(d)
+            push_only = None
+            if terms.walls is not None and not model.wall_suction:
+                push_only = gather(kind == WALL, d.pairs.idx)
+            pair_terms = forces.pressure_pairs(d.pairs, d.grad_w, m, rho, p, push_only)
+            if terms.viscosity is not None:
+                pair_terms = pair_terms + terms.viscosity.pairs(c)
+            if terms.artificial_viscosity is not None:
+                pair_terms = pair_terms + terms.artificial_viscosity.pairs(c)
+            if tension is not None and tension.pairs is not None:
+                pair_terms = pair_terms + tension.pairs(c)
+            if shifting is not None and shifting.stress_pairs is not None and v_transport is not None:
+                pair_terms = pair_terms + shifting.stress_pairs(c)
+            return forces.sum_pairs(pair_terms)
+
         tension = terms.surface_tension
-        if tension is not None and tension.pairs is not None:
-            pair_terms = pair_terms + tension.pairs(ctx)
         shifting = terms.shifting
-        if shifting is not None and shifting.stress_pairs is not None and v_transport is not None:
-            pair_terms = pair_terms + shifting.stress_pairs(ctx)
-        acc = to_all_rows(forces.sum_pairs(pair_terms), n)
+        acc = place(over_rows(pair_forces, force_rows), force_rows, jnp.zeros_like(x))
 
         if model.gravity:
             acc = acc + forces.gravity_acceleration(n, params, x.dtype)
@@ -166,7 +222,7 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
 
         shift = None
         if shifting is not None:
-            shift = jnp.where(fluid[:, None], shifting.shift(ctx), 0.0)
+            shift = jnp.where(fluid[:, None], over_rows(lambda d: shifting.shift(on(d)), every_row), 0.0)
 
         acc = jnp.where(fluid[:, None], acc, 0.0)
         return Derivatives(acc=acc, drho=drho, rho=rho, p=p, shift=shift)

@@ -142,6 +142,7 @@ class DensityMethod:
     rate: Callable | None = None
     needs_w: bool = False
     row_block: bool = False
+    row_local: bool = False
 
     def dt_limit(self, params, rho):
         return None
@@ -160,6 +161,7 @@ class Viscosity:
     physical: bool = False
     needs_w: bool = False
     row_block: bool = False
+    row_local: bool = False
 
     def dt_limit(self, params, rho):
         if not self.physical:
@@ -177,6 +179,7 @@ class SurfaceTension:
     acceleration: Callable | None = None
     needs_w: bool = False
     row_block: bool = False
+    row_local: bool = False
     limit: Callable | None = None
 
     def dt_limit(self, params, rho):
@@ -191,6 +194,7 @@ class WallCondition:
     ghost_velocity: Callable
     needs_w: bool = True
     row_block: bool = True
+    row_local: bool = True
 
     def dt_limit(self, params, rho):
         return None
@@ -207,6 +211,7 @@ class Shifting:
     stress_pairs: Callable | None = None
     needs_w: bool = False
     row_block: bool = False
+    row_local: bool = False
 
     def dt_limit(self, params, rho):
         return None
@@ -312,17 +317,17 @@ def _delta_plus_drift(v_half, shift, params, dt):
 
 
 DENSITY = Registry("DENSITY", {
-    "summation": DensityMethod(summation=_summation, needs_w=True),
-    "continuity": DensityMethod(rate=_continuity, row_block=True),
-    "continuity_divergence": DensityMethod(rate=_continuity_divergence, row_block=True),
+    "summation": DensityMethod(summation=_summation, needs_w=True, row_local=True),
+    "continuity": DensityMethod(rate=_continuity, row_block=True, row_local=True),
+    "continuity_divergence": DensityMethod(rate=_continuity_divergence, row_block=True, row_local=True),
 })
 
 VISCOSITY = Registry("VISCOSITY", {
     "none": None,
-    "monaghan": Viscosity(_monaghan, row_block=True),
-    "simplified": Viscosity(_simplified, row_block=True),
-    "laplacian": Viscosity(_laplacian, physical=True, row_block=True),
-    "morris": Viscosity(_morris, physical=True, row_block=True),
+    "monaghan": Viscosity(_monaghan, row_block=True, row_local=True),
+    "simplified": Viscosity(_simplified, row_block=True, row_local=True),
+    "laplacian": Viscosity(_laplacian, physical=True, row_block=True, row_local=True),
+    "morris": Viscosity(_morris, physical=True, row_block=True, row_local=True),
 })
 
 SURFACE_TENSION = Registry("SURFACE_TENSION", {
@@ -342,8 +347,8 @@ WALLS = Registry("WALLS", {
 # form named by ``Model.particle_shifting`` (True is "fickian").
 SHIFTING = Registry("SHIFTING", {
     "transport_velocity": Shifting(_transport_shift, _transport_drift, stress_pairs=_transport_stress),
-    "fickian": Shifting(_concentration_gradient, _fickian_drift),
-    "delta_plus": Shifting(_delta_plus_shift, _delta_plus_drift, needs_w=True),
+    "fickian": Shifting(_concentration_gradient, _fickian_drift, row_local=True),
+    "delta_plus": Shifting(_delta_plus_shift, _delta_plus_drift, needs_w=True, row_local=True),
 })
 
 
@@ -371,6 +376,13 @@ class ModelTerms:
     def row_block(self) -> bool:
         """Every term evaluates a block of rows (the fluid block can then be used)."""
         return all(t.row_block for t in self.present())
+
+    @property
+    def row_local(self) -> bool:
+        """Every term's value on a row depends only on that row's pairs (and per-particle
+        arrays, read through `neighbors.own`), so the right-hand side may evaluate the list
+        in tiles of rows (`rhs.tile_rows`)."""
+        return all(t.row_local for t in self.present())
 
 
 def model_terms(model) -> ModelTerms:

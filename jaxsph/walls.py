@@ -28,7 +28,7 @@ from jaxsph import eos as eos_lib
 from jaxsph.kinds import FLUID, WALL
 from jaxsph.neighbors import gather, gather_vector, own, row_block
 
-__all__ = ["WallValues", "free_slip_velocity", "no_slip_velocity", "wall_values"]
+__all__ = ["WallValues", "free_slip_velocity", "no_slip_velocity", "wall_rows", "wall_values"]
 
 
 @jax.tree_util.register_dataclass
@@ -68,9 +68,9 @@ def wall_values(model, pairs, w, kind, rho, p, v, params, rows=None, *, ghost_ve
         `free_slip_velocity`; `jaxsph.terms.WALLS` maps ``Model.walls`` to one).
     """
     if rows is None:
-        return _wall_block(model, pairs, w, kind, rho, p, v, params, ghost_velocity)
+        return wall_rows(model, pairs, w, kind, rho, p, v, params, ghost_velocity)
     start, stop = rows
-    part = _wall_block(model, row_block(pairs, start, stop), w[start:stop], kind, rho, p, v, params, ghost_velocity)
+    part = wall_rows(model, row_block(pairs, start, stop), w[start:stop], kind, rho, p, v, params, ghost_velocity)
     return WallValues(
         rho=jax.lax.dynamic_update_slice(rho, part.rho, (start,)),
         p=jax.lax.dynamic_update_slice(p, part.p, (start,)),
@@ -78,8 +78,9 @@ def wall_values(model, pairs, w, kind, rho, p, v, params, rows=None, *, ghost_ve
     )
 
 
-def _wall_block(model, pairs, w, kind, rho, p, v, params, ghost_velocity) -> WallValues:
-    """`wall_values` for the rows of ``pairs`` (all rows, or a block cut by `row_block`)."""
+def wall_rows(model, pairs, w, kind, rho, p, v, params, ghost_velocity) -> WallValues:
+    """`wall_values` of the rows of ``pairs`` only (all rows, a block cut by `row_block` or a
+    tile), as ``[rows]`` arrays; fluid rows keep their own values."""
     kind_rows, rho_rows, p_rows, v_rows = (own(a, pairs) for a in (kind, rho, p, v))
     wall = kind_rows == WALL
     w_f = w * gather(kind == FLUID, pairs.idx)

@@ -216,6 +216,75 @@ def test_right_hand_side_on_row_blocks_equals_the_full_evaluation(viscosity, den
         np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-10 * np.max(np.abs(a)), err_msg=name)
 
 
+def _tile_cases():
+    dam = js.scenes.dam_break(dx=1 / 10, dtype=np.float64)
+    tgv = js.scenes.taylor_green(nx=15, dtype=np.float64)
+    return {
+        "dam_break": dam,
+        "dam_break_summation_morris": dam.replace(model=dam.model.replace(
+            density="summation", density_diffusion=False, viscosity="morris")),
+        "taylor_green_delta_plus": tgv,
+        "taylor_green_summation_fickian": tgv.replace(model=tgv.model.replace(
+            density="summation", density_diffusion=False, particle_shifting="fickian")),
+    }
+
+
+@pytest.mark.parametrize("name", list(_tile_cases()))
+def test_right_hand_side_in_tiles_equals_the_whole_evaluation(name, monkeypatch):
+    """A row-local model evaluates a long list tile by tile (`rhs.tile_rows`); with tiles of
+    64 rows (the last one overlapping the one before) every output, and the gradient of the
+    forces with respect to the positions, equals the evaluation of the whole list."""
+    scene = _tile_cases()[name]
+    sim = js.make_simulation(scene)
+    state, params = sim.prepare(scene.state, scene.params.replace(nu=1e-2))
+    nbrs = sim.allocate(state.x)
+    rng = np.random.default_rng(3)
+    fluid = (state.kind == js.FLUID)[:, None]
+    v = jnp.where(fluid, state.v + 0.1 * jnp.asarray(rng.normal(size=state.v.shape)), state.v)
+    rho = state.rho * (1.0 + 0.01 * jnp.asarray(rng.random(state.n)))
+    n, k = nbrs.idx.shape
+
+    def evaluate():
+        rhs = js.rhs.make_rhs(sim.model, sim.space, sim.rows)
+
+        def f(x):
+            return rhs(x, v, rho, state.m, state.kind, nbrs.idx, params, 1e-4)
+
+        def loss(x):
+            return jnp.sum(f(x).acc ** 2)
+
+        return jax.jit(f)(state.x), jax.jit(jax.grad(loss))(state.x)
+
+    assert js.rhs.tile_rows(n, k, js.terms.model_terms(sim.model)) is None
+    whole, whole_grad = evaluate()
+    monkeypatch.setattr(js.rhs, "TILE_SLOTS", 1)
+    monkeypatch.setattr(js.rhs, "MIN_TILES", 2)
+    assert js.rhs.tile_rows(n, k, js.terms.model_terms(sim.model)) == 64 and n % 64 != 0
+    tiled, tiled_grad = evaluate()
+    assert float(jnp.max(jnp.abs(whole.acc))) > 1.0
+    for field in ("acc", "drho", "rho", "p", "shift"):
+        a, b = getattr(whole, field), getattr(tiled, field)
+        if a is None:
+            assert b is None
+            continue
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-10, atol=1e-10 * float(jnp.max(jnp.abs(a))),
+                                   err_msg=field)
+    np.testing.assert_allclose(np.asarray(tiled_grad), np.asarray(whole_grad), rtol=1e-9,
+                               atol=1e-9 * float(jnp.max(jnp.abs(whole_grad))))
+
+
+def test_tiles_only_for_long_lists_of_row_local_models(monkeypatch):
+    """Tiles need every term to be row-local: surface tension from a colour field and the
+    transport velocity's background pressure read other rows, so those models stay whole."""
+    terms = js.terms.model_terms
+    base = js.Model()
+    rows = js.rhs.TILE_SLOTS // 25
+    assert js.rhs.tile_rows(js.rhs.MIN_TILES * rows, 25, terms(base)) == rows
+    assert js.rhs.tile_rows(js.rhs.MIN_TILES * rows - 1, 25, terms(base)) is None
+    for whole in (base.replace(surface_tension="csf"), base.replace(transport_velocity=True, particle_shifting=False)):
+        assert js.rhs.tile_rows(10**7, 25, terms(whole)) is None
+
+
 def test_row_blocks_only_where_the_model_can_use_them():
     kind = np.asarray(js.scenes.dam_break(dx=1 / 10).state.kind)
     fluid = (0, int(np.sum(kind == js.FLUID)))
