@@ -2,9 +2,10 @@
 
 Taylor–Green 2D with the seed's physics (cubic spline, h = 2·dx, about 12 neighbours; summation
 density, linear EOS, Morris viscosity, leapfrog), at nx = 50, 100, 200, 400 and 800, float32 and
-float64 (nx = 800 in float32 only). For each case it reports particles, particle-steps/s of the
-steps alone (the difference of warm runs of n and 2n steps, three of each), the fixed cost of a
-call, the compile time of the first run, and the share of the step spent on the neighbour list (the skin check plus the rebuilds it triggers), found by updating
+float64 (nx = 800 in float32 only). For each case it reports particles, particle-steps/s of warm
+runs (the median of three), the fixed cost of a call (from runs of half the steps), the
+neighbour-list regrowths of a run, the compile time of the first run, and the share of the
+step spent on the neighbour list (the skin check plus the rebuilds it triggers), found by updating
 the list alone along the positions of a real trajectory. With ``--numba-python`` (an
 interpreter that has numba) it runs the hand-written numba step of the same physics
 (``--numba-script``, ``limit_numba.py``) right after each float32 size from nx = 100 and
@@ -84,11 +85,11 @@ def _neighbor_update_time(scene, n_steps):
 
 
 def bench_tgv(nx, dtype, n_steps, repeats=3):
-    """2D Taylor–Green with the seed physics at nx² particles: particle-steps/s of the steps
-    alone (warm runs of ``n_steps`` and 2·``n_steps`` steps, ``repeats`` of each in turn; the
-    difference of their medians, so that the fixed cost of a call cancels, as the numba
-    reference times its steps alone), that fixed cost, the compile time of the first run and
-    the neighbour list's share of the step."""
+    """2D Taylor–Green with the seed physics at nx² particles: particle-steps/s of warm runs of
+    ``n_steps`` steps (the median of ``repeats``), the fixed cost of a call (twice the median
+    run of ``n_steps``/2 steps less that of ``n_steps``, runs of both lengths taken in turn),
+    the neighbour-list regrowths of a run, the compile time of the first run and the
+    neighbour list's share of the step."""
     scene = js.scenes.taylor_green(nx=nx, reynolds=100.0, model=SEED_MODEL, h_over_dx=2.0, dtype=dtype)
     # The acoustic limit C h/(c0 + U) of the scene, c0 = 10 U.
     dt = float(scene.params.cfl) * float(scene.params.h) / (scene.meta["c0"] + scene.meta["u0"])
@@ -96,18 +97,18 @@ def bench_tgv(nx, dtype, n_steps, repeats=3):
     cold = js.simulate(scene, t_end=dt * n_steps, n_frames=2)
     short, long = [], []
     for _ in range(repeats):
-        short.append(js.simulate(scene, t_end=dt * n_steps, n_frames=2))
-        long.append(js.simulate(scene, t_end=2 * dt * n_steps, n_frames=2))
-    t_short = float(np.median([r.wall_time for r in short]))
-    t_long = float(np.median([r.wall_time for r in long]))
-    steps = long[0].steps - short[0].steps
+        short.append(js.simulate(scene, t_end=dt * (n_steps // 2), n_frames=2).wall_time)
+        run = js.simulate(scene, t_end=dt * n_steps, n_frames=2)
+        long.append(run.wall_time)
+    t_long = float(np.median(long))
     n = scene.state.n
-    rate = steps * n / (t_long - t_short)
-    share = _neighbor_update_time(scene, n_steps) / ((t_long - t_short) / steps)
+    rate = run.steps * n / t_long
+    share = _neighbor_update_time(scene, n_steps) / (t_long / run.steps)
     return dict(
-        scene="taylor_green_2d", nx=nx, dtype=np.dtype(dtype).name, particles=n, steps=steps,
+        scene="taylor_green_2d", nx=nx, dtype=np.dtype(dtype).name, particles=n, steps=run.steps,
         particle_steps_per_s=rate, ns_per_particle_step=1e9 / rate,
-        call_overhead_s=max(0.0, 2 * t_short - t_long), compile_time_s=cold.compile_time, neighbor_share=share,
+        call_overhead_s=max(0.0, 2 * float(np.median(short)) - t_long), compile_time_s=cold.compile_time,
+        neighbor_share=share, neighbor_regrowths=run.neighbor_regrowths,
     )
 
 
@@ -293,9 +294,9 @@ def table(data) -> str:
                     f"{r['particle_steps_per_s'] / 1e6:.2f} | – | {r['compile_time_s']:.1f} s | {_memory(r)} |")
     machine = f"{info['cpus']} CPU cores ({info['machine']}, JAX {info['jax']}, backend {info['backend']})"
     return (f"On {machine}; each table is one run of its part of `python experiments/benchmark.py` "
-            "(stored in `experiments/results/benchmark.json`). 2D Taylor–Green (`--only taylor_green`): the "
-            "steps alone, from the difference of warm runs of n and 2n steps (three of each), and the "
-            "hand-written numba step of the same physics (`limit_numba.py`) run right after each size:\n\n"
+            "(stored in `experiments/results/benchmark.json`). 2D Taylor–Green (`--only taylor_green`): warm "
+            "runs (the median of three; the fixed cost of a call, from runs of half the steps, is "
+            "included in the rate and given apart), and the hand-written numba step of the same physics (`limit_numba.py`) run right after each size:\n\n"
             + "\n".join(rows)
             + "\n\nSweeps (`--only sweep`): warm runs of the compiled loop, compilation apart:\n\n"
             + "\n".join(sweeps)
@@ -347,7 +348,7 @@ def main(argv=None):
         write_json_atomic(args.out, data)
 
     if "taylor_green" in parts:
-        sizes = [(50, 400), (100, 200)] if args.quick else [(50, 400), (100, 200), (200, 100), (400, 50), (800, 20)]
+        sizes = [(50, 400), (100, 200)] if args.quick else [(50, 400), (100, 200), (200, 100), (400, 50), (800, 25)]
         rows = []
         for dtype in (np.float32, np.float64):
             for nx, steps in sizes:
