@@ -112,22 +112,29 @@ def bench_tgv(nx, dtype, n_steps, repeats=3):
     )
 
 
-def bench_tgv_3d(nx, n_steps=5):
+def bench_tgv_3d(nx, n_steps=5, repeats=3):
     """3D Taylor–Green (the seed physics, cubic spline h = 2·dx, about 120 neighbour slots) at
-    nx³ particles: particle-steps/s of the steps alone (the difference of warm runs of
-    ``n_steps`` and 2·``n_steps`` steps, so that the host-side allocation of the neighbour list
-    cancels) and the peak memory of the process (run it in a fresh process)."""
+    nx³ particles: particle-steps/s of the steps alone (the difference of the medians of
+    ``repeats`` warm runs of ``n_steps`` and of 2·``n_steps`` steps, taken in turn, so that
+    the host-side allocation of the neighbour list cancels) and the peak memory of the
+    process (run it in a fresh process)."""
     model = SEED_MODEL.replace(dim=3)
     scene = js.scenes.taylor_green(nx=nx, reynolds=100.0, model=model, h_over_dx=2.0, dtype=np.float32, dim=3)
     dt = float(scene.params.cfl) * float(scene.params.h) / (scene.meta["c0"] + scene.meta["u0"])
     scene = scene.replace(params=scene.params.replace(dt=dt))
     cold = js.simulate(scene, t_end=dt * n_steps, n_frames=2)
-    short = js.simulate(scene, t_end=dt * n_steps, n_frames=2)
-    long = js.simulate(scene, t_end=2 * dt * n_steps, n_frames=2)
+    short, long = [], []
+    for _ in range(repeats):
+        s_run = js.simulate(scene, t_end=dt * n_steps, n_frames=2)
+        l_run = js.simulate(scene, t_end=2 * dt * n_steps, n_frames=2)
+        short.append(s_run.wall_time)
+        long.append(l_run.wall_time)
     n = scene.state.n
-    return dict(scene="taylor_green_3d", nx=nx, particles=n, steps=long.steps - short.steps,
-                particle_steps_per_s=(long.steps - short.steps) * n / (long.wall_time - short.wall_time),
-                compile_time_s=cold.compile_time, peak_rss_bytes=_peak_rss())
+    steps = l_run.steps - s_run.steps
+    return dict(scene="taylor_green_3d", nx=nx, particles=n, steps=steps,
+                particle_steps_per_s=steps * n / (float(np.median(long)) - float(np.median(short))),
+                compile_time_s=cold.compile_time, peak_rss_bytes=_peak_rss(),
+                neighbor_regrowths=l_run.neighbor_regrowths)
 
 
 NUMBA_SCRIPT = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "bench", "limit_numba.py")
@@ -262,13 +269,15 @@ def table(data) -> str:
     one run of its part)."""
     info = data["info"]
     rows = ["| case | particles | M particle-steps/s | ns per particle-step | numba step, M/s | jaxsph / numba "
-            "| fixed cost of a call | compiling |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+            "| list regrowths in a run | fixed cost of a call | compiling |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in data.get("taylor_green", []):
         numba = ("– | –" if "ratio_to_numba" not in r else
                  f"{r['numba_particle_steps_per_s'] / 1e6:.2f} | {r['ratio_to_numba']:.2f}")
         overhead = f"{r['call_overhead_s']:.2f} s" if "call_overhead_s" in r else "–"
-        rows.append(f"| Taylor–Green 2D, seed physics, nx = {r['nx']}, {r['dtype']} | {r['particles']:,} | "
-                    f"{r['particle_steps_per_s'] / 1e6:.2f} | {r['ns_per_particle_step']:.0f} | {numba} | {overhead} | "
+        rows.append(f"| Taylor–Green 2D, seed physics, nx = {r['nx']}, {r['dtype']}, {r['steps']} steps | "
+                    f"{r['particles']:,} | {r['particle_steps_per_s'] / 1e6:.2f} | {r['ns_per_particle_step']:.0f} | "
+                    f"{numba} | {r.get('neighbor_regrowths', '–')} | {overhead} | "
                     f"{r['compile_time_s']:.1f} s |")
     sweeps = ["| case | particles | M member-particle-steps/s | solo runs of the same members | compiling |",
               "| --- | --- | --- | --- | --- |"]
@@ -290,7 +299,8 @@ def table(data) -> str:
             dams.append(f"| dam break 3D, dx = a/{round(1 / r['dx_over_a'])}, cubic spline | {r['particles']:,} | "
                         f"{r['particle_steps_per_s'] / 1e6:.2f} | – | – | {_memory(r)} |")
     for r in data.get("taylor_green_3d", []):
-        dams.append(f"| Taylor–Green 3D, seed physics, nx = {r['nx']} | {r['particles']:,} | "
+        regrown = f" ({r['neighbor_regrowths']} list regrowth)" if r.get("neighbor_regrowths") else ""
+        dams.append(f"| Taylor–Green 3D, seed physics, nx = {r['nx']}{regrown} | {r['particles']:,} | "
                     f"{r['particle_steps_per_s'] / 1e6:.2f} | – | {r['compile_time_s']:.1f} s | {_memory(r)} |")
     machine = f"{info['cpus']} CPU cores ({info['machine']}, JAX {info['jax']}, backend {info['backend']})"
     return (f"On {machine}; each table is one run of its part of `python experiments/benchmark.py` "
@@ -328,7 +338,7 @@ def main(argv=None):
         return
     if args.taylor_green_3d:
         nx = args.taylor_green_3d
-        print(json.dumps(bench_tgv_3d(nx, n_steps=max(4, int(4e6 / nx**3)))))
+        print(json.dumps(bench_tgv_3d(nx, n_steps=max(4, int(8e6 / nx**3)))))
         return
     if args.dam_break_2d:
         n, cfl, skin = args.dam_break_2d
