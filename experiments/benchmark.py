@@ -84,30 +84,47 @@ def _neighbor_update_time(scene, n_steps):
     return (time.perf_counter() - t0) / n_steps
 
 
+def _seed_taylor_green(nx, dtype, dim=2):
+    """Taylor–Green with the seed physics (cubic spline h = 2·dx) at the fixed step of its
+    acoustic limit C h/(c0 + U), c0 = 10 U; returns the scene and dt."""
+    scene = js.scenes.taylor_green(nx=nx, reynolds=100.0, model=SEED_MODEL.replace(dim=dim), h_over_dx=2.0,
+                                   dtype=dtype, dim=dim)
+    dt = float(scene.params.cfl) * float(scene.params.h) / (scene.meta["c0"] + scene.meta["u0"])
+    return scene.replace(params=scene.params.replace(dt=dt)), dt
+
+
+def _warm_runs(scene, dt, short_steps, long_steps, repeats):
+    """A cold run of ``short_steps``, then ``repeats`` warm runs of ``short_steps`` and of
+    ``long_steps`` steps taken in turn: (cold result, short results, long results)."""
+    cold = js.simulate(scene, t_end=dt * short_steps, n_frames=2)
+    short, long = [], []
+    for _ in range(repeats):
+        short.append(js.simulate(scene, t_end=dt * short_steps, n_frames=2))
+        long.append(js.simulate(scene, t_end=dt * long_steps, n_frames=2))
+    return cold, short, long
+
+
+def _median_wall(results):
+    return float(np.median([r.wall_time for r in results]))
+
+
 def bench_tgv(nx, dtype, n_steps, repeats=3):
     """2D Taylor–Green with the seed physics at nx² particles: particle-steps/s of warm runs of
     ``n_steps`` steps (the median of ``repeats``), the fixed cost of a call (twice the median
     run of ``n_steps``/2 steps less that of ``n_steps``, runs of both lengths taken in turn),
     the neighbour-list regrowths of a run, the compile time of the first run and the
     neighbour list's share of the step."""
-    scene = js.scenes.taylor_green(nx=nx, reynolds=100.0, model=SEED_MODEL, h_over_dx=2.0, dtype=dtype)
-    # The acoustic limit C h/(c0 + U) of the scene, c0 = 10 U.
-    dt = float(scene.params.cfl) * float(scene.params.h) / (scene.meta["c0"] + scene.meta["u0"])
-    scene = scene.replace(params=scene.params.replace(dt=dt))
-    cold = js.simulate(scene, t_end=dt * n_steps, n_frames=2)
-    short, long = [], []
-    for _ in range(repeats):
-        short.append(js.simulate(scene, t_end=dt * (n_steps // 2), n_frames=2).wall_time)
-        run = js.simulate(scene, t_end=dt * n_steps, n_frames=2)
-        long.append(run.wall_time)
-    t_long = float(np.median(long))
+    scene, dt = _seed_taylor_green(nx, dtype)
+    cold, short, long = _warm_runs(scene, dt, n_steps // 2, n_steps, repeats)
+    t_long = _median_wall(long)
+    run = long[-1]
     n = scene.state.n
     rate = run.steps * n / t_long
     share = _neighbor_update_time(scene, n_steps) / (t_long / run.steps)
     return dict(
         scene="taylor_green_2d", nx=nx, dtype=np.dtype(dtype).name, particles=n, steps=run.steps,
         particle_steps_per_s=rate, ns_per_particle_step=1e9 / rate,
-        call_overhead_s=max(0.0, 2 * float(np.median(short)) - t_long), compile_time_s=cold.compile_time,
+        call_overhead_s=max(0.0, 2 * _median_wall(short) - t_long), compile_time_s=cold.compile_time,
         neighbor_share=share, neighbor_regrowths=run.neighbor_regrowths,
     )
 
@@ -118,23 +135,14 @@ def bench_tgv_3d(nx, n_steps=5, repeats=3):
     ``repeats`` warm runs of ``n_steps`` and of 2·``n_steps`` steps, taken in turn, so that
     the host-side allocation of the neighbour list cancels) and the peak memory of the
     process (run it in a fresh process)."""
-    model = SEED_MODEL.replace(dim=3)
-    scene = js.scenes.taylor_green(nx=nx, reynolds=100.0, model=model, h_over_dx=2.0, dtype=np.float32, dim=3)
-    dt = float(scene.params.cfl) * float(scene.params.h) / (scene.meta["c0"] + scene.meta["u0"])
-    scene = scene.replace(params=scene.params.replace(dt=dt))
-    cold = js.simulate(scene, t_end=dt * n_steps, n_frames=2)
-    short, long = [], []
-    for _ in range(repeats):
-        s_run = js.simulate(scene, t_end=dt * n_steps, n_frames=2)
-        l_run = js.simulate(scene, t_end=2 * dt * n_steps, n_frames=2)
-        short.append(s_run.wall_time)
-        long.append(l_run.wall_time)
+    scene, dt = _seed_taylor_green(nx, np.float32, dim=3)
+    cold, short, long = _warm_runs(scene, dt, n_steps, 2 * n_steps, repeats)
     n = scene.state.n
-    steps = l_run.steps - s_run.steps
+    steps = long[-1].steps - short[-1].steps
     return dict(scene="taylor_green_3d", nx=nx, particles=n, steps=steps,
-                particle_steps_per_s=steps * n / (float(np.median(long)) - float(np.median(short))),
+                particle_steps_per_s=steps * n / (_median_wall(long) - _median_wall(short)),
                 compile_time_s=cold.compile_time, peak_rss_bytes=_peak_rss(),
-                neighbor_regrowths=l_run.neighbor_regrowths)
+                neighbor_regrowths=long[-1].neighbor_regrowths)
 
 
 NUMBA_SCRIPT = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "bench", "limit_numba.py")
@@ -155,9 +163,7 @@ def bench_sweep(members, n_steps=400, nx=50, repeats=3, vectorize=None):
     """`js.sweep` over ν for ``members`` members against solo `simulate` runs of the same
     members: member-particle-steps/s of each (warm, median of ``repeats`` alternating runs,
     so that both see the same machine load), the sweep's compile time and compilations."""
-    scene = js.scenes.taylor_green(nx=nx, reynolds=100.0, model=SEED_MODEL, h_over_dx=2.0, dtype=np.float32)
-    dt = float(scene.params.cfl) * float(scene.params.h) / (scene.meta["c0"] + scene.meta["u0"])
-    scene = scene.replace(params=scene.params.replace(dt=dt))
+    scene, dt = _seed_taylor_green(nx, np.float32)
     nus = np.geomspace(1e-3, 1e-2, members)
     t_end = dt * n_steps
     cold = js.sweep(scene, t_end=t_end, n_frames=2, nu=nus, vectorize=vectorize)

@@ -143,8 +143,6 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
                 return fn(everyone if (lo, hi) == (0, n) else everyone.rows(lo, hi))
             size = min(tile, hi - lo)
             count = -(-(hi - lo) // size)
-            if count == 1:
-                return fn(pair_data(idx[lo:hi], lo))
             starts = jnp.minimum(lo + size * jnp.arange(count, dtype=jnp.int32), hi - size)
             out = jax.lax.map(lambda s: fn(pair_data(jax.lax.dynamic_slice_in_dim(idx, s, size), s)), starts)
             overlap = count * size - (hi - lo)  # rows the last tile shares with the one before
@@ -164,10 +162,9 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
         ctx = Context(model=model, params=params, kernel=kernel, all=everyone, block=everyone, x=x, v=v, m=m,
                       kind=kind, rho=rho, v_move=v if v_transport is None else v_transport)
 
-        def on(data, c=None):
+        def on(data):
             """The context of a span's data: its rows are the block; the tiles are also `all`."""
-            c = ctx if c is None else c
-            return c.replace(block=data, all=everyone if tile is None else data)
+            return ctx.replace(block=data, all=everyone if tile is None else data)
 
         if terms.density.summation is not None:
             rho = over_rows(lambda d: terms.density.summation(on(d)), every_row)
@@ -193,6 +190,8 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
                                                       terms.walls.ghost_velocity), span)
             rho, p, v_visc = place(wv.rho, span, rho), place(wv.p, span, p), place(wv.v_viscous, span, v)
         ctx = ctx.replace(rho=rho, p=p, v_viscous=v_visc)
+        tension = terms.surface_tension
+        shifting = terms.shifting
 
         def pair_forces(d):
             # Pair contributions of every term are added first and summed once (see sum_pairs).
@@ -211,8 +210,6 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
                 pair_terms = pair_terms + shifting.stress_pairs(c)
             return forces.sum_pairs(pair_terms)
 
-        tension = terms.surface_tension
-        shifting = terms.shifting
         acc = place(over_rows(pair_forces, force_rows), force_rows, jnp.zeros_like(x))
 
         if model.gravity:
