@@ -296,7 +296,8 @@ def table(data) -> str:
             "| --- | --- | --- | --- | --- | --- |"]
     for r in data.get("dam_break", []):
         if "T_end" in r:
-            setting = "defaults" if r["cfl"] == 0.125 and r["skin"] == 0.4 else f"cfl {r['cfl']}, skin {r['skin']} h"
+            setting = ("defaults" if r["cfl"] == 0.125 and r["skin"] == js.NeighborConfig().skin
+                       else f"cfl {r['cfl']}, skin {r['skin']} h")
             runs = ", ".join(f"{w:.1f}" for w in r["wall_time_s_runs"])
             dams.append(f"| dam break 2D, dx = a/{round(1 / r['dx_over_a'])}, to T = {r['T_end']:g}, {setting} | "
                         f"{r['particles']:,} | {r['particle_steps_per_s'] / 1e6:.2f} | {r['wall_time_s']:.1f} s "
@@ -422,11 +423,11 @@ def main(argv=None):
                                   env=None if env is None else {**os.environ, **env})
             return json.loads(proc.stdout.strip().splitlines()[-1])
 
-        # The defaults, and twice the acoustic Courant number with a 0.3 h skin (stable through
+        # The defaults, and twice the acoustic Courant number (stable through
         # the far-wall impact, same front at a/25 and a/50: see README). Each setting runs three
         # times, each in a fresh process: this 2-core machine's speed drifts by ±20 % or more.
         runs = []
-        for cfl, skin in (("default", "default"), ("0.25", "0.3")):
+        for cfl, skin in (("default", "default"), ("0.25", "default")):
             repeats = [fresh("--dam-break-2d", "25" if args.quick else "50", cfl, skin) for _ in range(3)]
             walls = sorted(r["wall_time_s"] for r in repeats)
             dam2 = sorted(repeats, key=lambda r: r["wall_time_s"])[1]  # the median run

@@ -148,12 +148,40 @@ def _blocks(grid: CellGrid, x, ci, order, table, row_fn, candidates: int):
     return jax.lax.map(one, rows)
 
 
+def _ball_volume(dim: int, radius: float) -> float:
+    return math.pi ** (dim / 2) / math.gamma(dim / 2 + 1) * radius ** dim
+
+
 def count_neighbors(grid: CellGrid, x, cell_capacity: int, candidates: int = BLOCK_CANDIDATES):
-    """The largest number of neighbours of a particle (traceable; ``cell_capacity`` must hold
-    the fullest cell)."""
+    """The largest number of neighbours of a particle and the largest local number density
+    (traceable; ``cell_capacity`` must hold the fullest cell).
+
+    The density of a particle is (1 + Σ_j w_ij) / ∫ w dV with w = (1 − r²/R²)² over the ball
+    of the cut-off R. Where a count jumps by a whole lattice shell as the cut-off crosses
+    one, this density does not: it is the fluid's, ordered or not."""
+    dim = x.shape[1]
     ci, order, table, _ = _sorted_cells(grid, x, cell_capacity)
-    counts = _blocks(grid, x, ci, order, table, lambda r, cand, mask: jnp.max(jnp.sum(mask, axis=1)), candidates)
-    return jnp.max(counts)
+    # ∫ (1 − r²/R²)² dV over the ball, as a share of its volume.
+    weight_volume = (1.0 - 2.0 * dim / (dim + 2) + dim / (dim + 4)) * _ball_volume(dim, grid.cutoff)
+    padded = jnp.concatenate([x, jnp.zeros((1, dim), x.dtype)])
+
+    def most(r, cand, mask):
+        d = padded[cand] - padded[r][:, None]
+        for a in range(dim):
+            if grid.periodic[a]:
+                length = jnp.asarray(grid.box[a], x.dtype)
+                d = d.at[..., a].add(-length * jnp.round(d[..., a] / length))
+        w = jnp.where(mask, (1.0 - jnp.sum(d * d, axis=-1) / grid.cutoff ** 2) ** 2, 0.0)
+        return jnp.max(jnp.sum(mask, axis=1)), jnp.max(1.0 + jnp.sum(w, axis=1)) / weight_volume
+
+    counts, density = _blocks(grid, x, ci, order, table, most, candidates)
+    return jnp.max(counts), jnp.max(density)
+
+
+def _capacity(measured: int, expected: float, multiplier: float, extra: int) -> int:
+    """Room for ``multiplier`` × the ``measured`` occupancy (jax-md's rule) and for an
+    ``expected`` one plus two standard deviations of a Poisson count, whichever is larger."""
+    return max(1, int(measured * multiplier + extra), math.ceil(expected + 2.0 * math.sqrt(max(expected, 0.0)) + extra))
 
 
 def build(grid: CellGrid, x, cell_capacity: int, capacity: int, candidates: int = BLOCK_CANDIDATES):
@@ -210,9 +238,13 @@ class CellNeighborFns:
         # The cell counts on the host (no small eager programs compiled for them).
         cid = self.grid.linear(self.grid.cell_of(np.asarray(x), np), np)
         most_in_cell = int(np.bincount(cid, minlength=self.grid.count).max()) if len(cid) else 0
-        cell_capacity = max(1, int(most_in_cell * self.capacity_multiplier + extra_capacity))
-        most = self._count(x, cell_capacity)
-        capacity = max(1, int(int(most) * self.capacity_multiplier + extra_capacity))  # jax-md's rule
+        most, density = self._count(x, max(1, most_in_cell))
+        most, density = int(most), float(density)
+        # A row's expected neighbours: its ball's particles but itself.
+        capacity = _capacity(most, density * _ball_volume(self.grid.dim, self.grid.cutoff) - 1.0,
+                             self.capacity_multiplier, extra_capacity)
+        cell_capacity = _capacity(most_in_cell, density * math.prod(self.grid.size), self.capacity_multiplier,
+                                  extra_capacity)
         idx, code = self._build(x, cell_capacity, capacity)
         return self._list(idx, x, code, cell_capacity, capacity)
 

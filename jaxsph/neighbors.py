@@ -127,7 +127,7 @@ class NeighborConfig:
         or ``"jax_md"`` (jax-md's dense cell-list build: every particle's candidates at once).
     """
 
-    skin: float = 0.4
+    skin: float = 0.3
     capacity_multiplier: float = 1.25
     build: str = "cells"
 

@@ -38,7 +38,8 @@ from jaxsph.neighbors import gather, pair_geometry
 from jaxsph.terms import Context, PairData, model_terms
 from jaxsph.walls import wall_rows as wall_rows_values
 
-__all__ = ["TILE_SLOTS", "Derivatives", "RowBlocks", "make_rhs", "row_blocks", "tile_rows"]
+__all__ = ["TILE_ABOVE_BYTES", "TILE_SLOTS", "Derivatives", "RowBlocks", "make_rhs", "pair_bytes", "row_blocks",
+           "tile_rows"]
 
 
 @jax.tree_util.register_dataclass
@@ -90,19 +91,30 @@ TILE_SLOTS = 1 << 17
 """Neighbour slots per tile of a tiled right-hand side (`tile_rows`)."""
 MIN_TILES = 8
 """A list of fewer tiles than this is evaluated whole."""
+TILE_ABOVE_BYTES = 1 << 29
+"""A list whose pair data (`pair_bytes`) is smaller than this is evaluated whole."""
 
 
-def tile_rows(n: int, k: int, terms) -> int | None:
+def pair_bytes(n: int, k: int, dim: int, itemsize: int) -> int:
+    """Bytes of the pair data of a whole list ``[n, k]``: per slot the displacement and the
+    kernel gradient (d values each), the distance, the kernel and its radial derivative,
+    and the mask and index."""
+    return n * k * ((2 * dim + 3) * itemsize + 5)
+
+
+def tile_rows(n: int, k: int, dim: int, itemsize: int, terms) -> int | None:
     """Rows per tile of the right-hand side for a list ``[n, k]``, or None to evaluate it whole.
 
     A model whose terms are all row-local (`terms.ModelTerms.row_local`) evaluates a list of
-    at least `MIN_TILES` tiles of `TILE_SLOTS` slots tile by tile (`lax.map`): each tile's
-    pair geometry and kernel values are made, used and dropped while they are still in
-    cache, instead of arrays ``[n, d, k]`` of the whole list that every pass reads back from
-    memory. The values are those of the whole evaluation.
+    at least `MIN_TILES` tiles of `TILE_SLOTS` slots, whose whole pair data would take
+    `TILE_ABOVE_BYTES` or more, tile by tile (`lax.map`): each tile's pair geometry and
+    kernel values are made, used and dropped, and made again in the next pass, instead of
+    arrays ``[n, k]`` and ``[n, d, k]`` of the whole list held through the step. The values
+    are those of the whole evaluation; tiles trade time for memory.
     """
     rows = max(64, TILE_SLOTS // max(k, 1))
-    return rows if terms.row_local and n >= MIN_TILES * rows else None
+    long_enough = n >= MIN_TILES * rows and pair_bytes(n, k, dim, itemsize) >= TILE_ABOVE_BYTES
+    return rows if terms.row_local and long_enough else None
 
 
 def make_rhs(model, sp, rows: RowBlocks | None = None):
@@ -122,7 +134,7 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
     def rhs(x, v, rho, m, kind, idx, params, rho_dt=0.0, v_transport=None) -> Derivatives:
         h = params.h
         n, k = idx.shape
-        tile = tile_rows(n, k, terms)
+        tile = tile_rows(n, k, x.shape[1], x.dtype.itemsize, terms)
 
         def pair_data(idx_rows, offset=None):
             pairs = pair_geometry(sp, x, idx_rows, h, offset)

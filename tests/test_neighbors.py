@@ -61,13 +61,36 @@ def test_cells_build_lists_the_pairs_brute_force_finds_as_jax_md_does(case, dtyp
     ours = make_neighbor_fn(sp, h, skin, 1.25, "cells").allocate(xb)
     theirs = make_neighbor_fn(sp, h, skin, 1.25, "jax_md").allocate(xb)
     assert not bool(ours.did_buffer_overflow)
-    assert ours.idx.shape == theirs.idx.shape  # the same capacity rule
+    assert ours.idx.shape[1] >= theirs.idx.shape[1]  # jax-md's capacity rule, or more room (see below)
     exact, tie = _brute_force(np.asarray(xb, float), sp.box, np.asarray(domain.periodic), h + skin)
     assert _pairs(ours.idx, n) - tie == exact - tie
     assert _pairs(ours.idx, n) == _pairs(theirs.idx, n)
     rows = np.asarray(ours.idx)
     assert np.all(rows != np.arange(n)[:, None])
     assert all(len(set(r[r < n].tolist())) == np.sum(r < n) for r in rows)  # no pair twice
+
+
+def test_a_list_allocated_on_a_lattice_holds_the_disordered_flow():
+    """On a lattice with h = 2 dx and a 0.4 h skin the cut-off 2.8 dx lies just inside the
+    shell at √8 dx, so the count at allocation (20) is below that of the same fluid out of
+    order. jax-md's rule (1.25 × the count) overflows once the particles leave the lattice;
+    the cells build also gives room for the count of the fluid's local density."""
+    domain = js.Domain((0.0, 0.0), (1.0, 1.0), (True, True))
+    dx = 1 / 40
+    h, skin = 2 * dx, 0.8 * dx
+    sp = make_space(domain, h + skin, np.float64)
+    lattice = js.scenes.lattice([0.0, 0.0], [1.0, 1.0], dx)
+    disordered = np.mod(lattice + np.random.default_rng(0).uniform(-0.3, 0.3, lattice.shape) * dx, 1.0)
+    far = 0.5  # a reference half a box away: the update rebuilds
+    for build, overflows in (("jax_md", True), ("cells", False)):
+        nfn = make_neighbor_fn(sp, h, skin, 1.25, build)
+        nbrs = nfn.allocate(to_box(sp, jnp.asarray(lattice)))
+        assert not bool(nbrs.did_buffer_overflow)
+        moved = nfn.update(to_box(sp, jnp.asarray(disordered)),
+                           dataclasses.replace(nbrs, reference_position=nbrs.reference_position + far))
+        assert bool(moved.did_buffer_overflow) == overflows, build
+    exact, _ = _brute_force(np.asarray(to_box(sp, jnp.asarray(disordered))), sp.box, np.ones(2, bool), h + skin)
+    assert _pairs(moved.idx, lattice.shape[0]) == exact
 
 
 def _tank_list(build="cells"):

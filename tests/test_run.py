@@ -180,10 +180,16 @@ def test_model_without_viscosity_compiles_to_fewer_operations(tgv_small):
 
 
 def test_neighbour_overflow_regrows_and_matches_an_ample_list():
+    # jax-md's build sizes the list by the lattice's count alone, so a list with no head-room
+    # overflows once the lattice is disturbed (the cells build leaves room for that: see
+    # tests/test_neighbors.py); both lists come from the same build, so the pairs are summed
+    # in the same order.
     sc = js.scenes.taylor_green(nx=24, reynolds=100.0, h_over_dx=2.0, dtype=np.float64,
                                 model=js.Model(viscosity="morris"))
-    tight = js.simulate(sc, t_end=0.1, n_frames=3, neighbors=js.NeighborConfig(skin=0.25, capacity_multiplier=1.0))
-    ample = js.simulate(sc, t_end=0.1, n_frames=3, neighbors=js.NeighborConfig(skin=0.25, capacity_multiplier=3.0))
+    tight = js.simulate(sc, t_end=0.1, n_frames=3,
+                        neighbors=js.NeighborConfig(skin=0.25, capacity_multiplier=1.0, build="jax_md"))
+    ample = js.simulate(sc, t_end=0.1, n_frames=3,
+                        neighbors=js.NeighborConfig(skin=0.25, capacity_multiplier=3.0, build="jax_md"))
     assert tight.neighbor_regrowths >= 1 and ample.neighbor_regrowths == 0
     assert tight.steps == ample.steps
     np.testing.assert_allclose(tight.frames.x, ample.frames.x, rtol=0, atol=1e-12)

@@ -255,11 +255,14 @@ def test_right_hand_side_in_tiles_equals_the_whole_evaluation(name, monkeypatch)
 
         return jax.jit(f)(state.x), jax.jit(jax.grad(loss))(state.x)
 
-    assert js.rhs.tile_rows(n, k, js.terms.model_terms(sim.model)) is None
+    terms = js.terms.model_terms(sim.model)
+    dim, itemsize = state.x.shape[1], state.x.dtype.itemsize
+    assert js.rhs.tile_rows(n, k, dim, itemsize, terms) is None
     whole, whole_grad = evaluate()
     monkeypatch.setattr(js.rhs, "TILE_SLOTS", 1)
     monkeypatch.setattr(js.rhs, "MIN_TILES", 2)
-    assert js.rhs.tile_rows(n, k, js.terms.model_terms(sim.model)) == 64 and n % 64 != 0
+    monkeypatch.setattr(js.rhs, "TILE_ABOVE_BYTES", 0)
+    assert js.rhs.tile_rows(n, k, dim, itemsize, terms) == 64 and n % 64 != 0
     tiled, tiled_grad = evaluate()
     assert float(jnp.max(jnp.abs(whole.acc))) > 1.0
     for field in ("acc", "drho", "rho", "p", "shift"):
@@ -273,16 +276,24 @@ def test_right_hand_side_in_tiles_equals_the_whole_evaluation(name, monkeypatch)
                                atol=1e-9 * float(jnp.max(jnp.abs(whole_grad))))
 
 
-def test_tiles_only_for_long_lists_of_row_local_models(monkeypatch):
-    """Tiles need every term to be row-local: surface tension from a colour field and the
+def test_tiles_only_for_long_lists_of_row_local_models():
+    """Tiles need a list of at least `MIN_TILES` tiles whose whole pair data would take
+    `TILE_ABOVE_BYTES`, and every term row-local: surface tension from a colour field and the
     transport velocity's background pressure read other rows, so those models stay whole."""
     terms = js.terms.model_terms
-    base = js.Model()
-    rows = js.rhs.TILE_SLOTS // 25
-    assert js.rhs.tile_rows(js.rhs.MIN_TILES * rows, 25, terms(base)) == rows
-    assert js.rhs.tile_rows(js.rhs.MIN_TILES * rows - 1, 25, terms(base)) is None
+    base = js.Model(dim=3)
+    k = 100
+    rows = js.rhs.TILE_SLOTS // k
+    big = -(-js.rhs.TILE_ABOVE_BYTES // js.rhs.pair_bytes(1, k, 3, 4))  # the fewest rows of a tiled float32 list
+    assert big > js.rhs.MIN_TILES * rows
+    assert js.rhs.tile_rows(big, k, 3, 4, terms(base)) == rows
+    assert js.rhs.tile_rows(big - 1, k, 3, 4, terms(base)) is None
+    big64 = -(-js.rhs.TILE_ABOVE_BYTES // js.rhs.pair_bytes(1, k, 3, 8))  # float64 pairs take more room
+    assert js.rhs.MIN_TILES * rows < big64 < big
+    assert js.rhs.tile_rows(big64, k, 3, 8, terms(base)) == rows
+    assert js.rhs.tile_rows(big64 - 1, k, 3, 8, terms(base)) is None
     for whole in (base.replace(surface_tension="csf"), base.replace(transport_velocity=True, particle_shifting=False)):
-        assert js.rhs.tile_rows(10**7, 25, terms(whole)) is None
+        assert js.rhs.tile_rows(10**7, k, 3, 4, terms(whole)) is None
 
 
 def test_row_blocks_only_where_the_model_can_use_them():
