@@ -109,8 +109,9 @@ def _sorted_cells(grid: CellGrid, x, cell_capacity: int):
 
 
 def _blocks(grid: CellGrid, x, ci, order, table, row_fn, candidates: int):
-    """``row_fn(rows, candidates, r2_mask)`` over the rows in cell order, in blocks of about
-    ``candidates`` candidates (at least 64 rows)."""
+    """``row_fn(rows, candidates, mask, r2)`` over the rows in cell order, in blocks of about
+    ``candidates`` candidates (at least 64 rows): ``mask`` marks the candidates closer than
+    the cut-off, ``r2`` their squared distances."""
     n, d = x.shape
     per_row = len(grid.offsets()) * table.shape[1]
     block = max(1, min(max(64, candidates // per_row), n))
@@ -143,7 +144,7 @@ def _blocks(grid: CellGrid, x, ci, order, table, row_fn, candidates: int):
             r2 = r2 + dxa * dxa
         # Rows n pad the last block: they have no pairs.
         mask = (r2 < cutoff_sq) & (cand < n) & (cand != r[:, None]) & (r[:, None] < n)
-        return row_fn(r, cand, mask)
+        return row_fn(r, cand, mask, r2)
 
     return jax.lax.map(one, rows)
 
@@ -163,15 +164,9 @@ def count_neighbors(grid: CellGrid, x, cell_capacity: int, candidates: int = BLO
     ci, order, table, _ = _sorted_cells(grid, x, cell_capacity)
     # ∫ (1 − r²/R²)² dV over the ball, as a share of its volume.
     weight_volume = (1.0 - 2.0 * dim / (dim + 2) + dim / (dim + 4)) * _ball_volume(dim, grid.cutoff)
-    padded = jnp.concatenate([x, jnp.zeros((1, dim), x.dtype)])
 
-    def most(r, cand, mask):
-        d = padded[cand] - padded[r][:, None]
-        for a in range(dim):
-            if grid.periodic[a]:
-                length = jnp.asarray(grid.box[a], x.dtype)
-                d = d.at[..., a].add(-length * jnp.round(d[..., a] / length))
-        w = jnp.where(mask, (1.0 - jnp.sum(d * d, axis=-1) / grid.cutoff ** 2) ** 2, 0.0)
+    def most(r, cand, mask, r2):
+        w = jnp.where(mask, (1.0 - r2 / grid.cutoff ** 2) ** 2, 0.0)
         return jnp.max(jnp.sum(mask, axis=1)), jnp.max(1.0 + jnp.sum(w, axis=1)) / weight_volume
 
     counts, density = _blocks(grid, x, ci, order, table, most, candidates)
@@ -193,7 +188,7 @@ def build(grid: CellGrid, x, cell_capacity: int, capacity: int, candidates: int 
     x = jax.lax.stop_gradient(x)
     ci, order, table, max_cell = _sorted_cells(grid, x, cell_capacity)
 
-    def pack(r, cand, mask):
+    def pack(r, cand, mask, r2):
         cs = jnp.cumsum(mask, axis=1, dtype=jnp.int32)
         slot = jnp.where(mask, cs - 1, capacity)  # a full row's extra pairs fall beyond capacity + 1: dropped
         rows = jnp.arange(r.shape[0])[:, None]
