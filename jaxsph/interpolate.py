@@ -13,6 +13,8 @@ h is the support radius. Query points are processed in blocks against all partic
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -38,6 +40,15 @@ def interpolate(points, x, m, rho, field, kernel: Kernel, h, *, displacement=Non
     Returns:
       ``[q]`` or ``[q, c]`` interpolated values.
     """
+    return _interpolate(points, x, m, rho, field, h, kernel=kernel, displacement=displacement, shepard=shepard,
+                        block=block)
+
+
+@functools.partial(jax.jit, static_argnames=("kernel", "displacement", "shepard", "block"))
+def _interpolate(points, x, m, rho, field, h, *, kernel, displacement, shepard, block):
+    # One compiled program per shape and kernel: probes and centre lines are read frame by
+    # frame, and run eagerly each call would compile its block loop anew.
+    x = jnp.asarray(x)
     points = jnp.asarray(points, x.dtype)
     field = jnp.asarray(field, x.dtype)
     vol = m / rho
