@@ -142,7 +142,7 @@ def bench_tgv_3d(nx, n_steps=5, repeats=3):
     return dict(scene="taylor_green_3d", nx=nx, particles=n, steps=steps,
                 particle_steps_per_s=steps * n / (_median_wall(long) - _median_wall(short)),
                 compile_time_s=cold.compile_time, peak_rss_bytes=_peak_rss(),
-                neighbor_regrowths=long[-1].neighbor_regrowths)
+                neighbor_regrowths=long[-1].neighbor_regrowths, skin=js.NeighborConfig().skin)
 
 
 NUMBA_SCRIPT = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "bench", "limit_numba.py")
@@ -292,8 +292,13 @@ def table(data) -> str:
         sweeps.append(f"| sweep of {r['members']} Taylor–Green members (nx = {r['nx']}{width}), per member | "
                       f"{r['particles']:,} | {r['member_particle_steps_per_s'] / 1e6:.2f} | "
                       f"{r['solo_particle_steps_per_s'] / 1e6:.2f} | {r['compile_time_s']:.1f} s |")
-    dams = ["| case | particles | M particle-steps/s | wall time | compiling | peak memory |",
-            "| --- | --- | --- | --- | --- | --- |"]
+    dams = ["| case | particles | M particle-steps/s | wall time | compiling | peak memory | numba step (2D, nx = 200) right after, M/s |",
+            "| --- | --- | --- | --- | --- | --- | --- |"]
+
+    def reference(r):
+        value = r.get("numba_nx200_particle_steps_per_s")
+        return "–" if value is None else f"{value / 1e6:.2f}"
+
     for r in data.get("dam_break", []):
         if "T_end" in r:
             setting = ("defaults" if r["cfl"] == 0.125 and r["skin"] == js.NeighborConfig().skin
@@ -301,14 +306,15 @@ def table(data) -> str:
             runs = ", ".join(f"{w:.1f}" for w in r["wall_time_s_runs"])
             dams.append(f"| dam break 2D, dx = a/{round(1 / r['dx_over_a'])}, to T = {r['T_end']:g}, {setting} | "
                         f"{r['particles']:,} | {r['particle_steps_per_s'] / 1e6:.2f} | {r['wall_time_s']:.1f} s "
-                        f"(median of {runs} s, fresh processes) | {r['compile_time_s']:.1f} s | {_memory(r)} |")
+                        f"(median of {runs} s, fresh processes) | {r['compile_time_s']:.1f} s | {_memory(r)} | {reference(r)} |")
         else:
             dams.append(f"| dam break 3D, dx = a/{round(1 / r['dx_over_a'])}, cubic spline | {r['particles']:,} | "
-                        f"{r['particle_steps_per_s'] / 1e6:.2f} | – | – | {_memory(r)} |")
-    for r in data.get("taylor_green_3d", []):
+                        f"{r['particle_steps_per_s'] / 1e6:.2f} | – | – | {_memory(r)} | {reference(r)} |")
+    # Rows stored without the skin they ran with, or with another one, are not the code's.
+    for r in (r for r in data.get("taylor_green_3d", []) if r.get("skin") == js.NeighborConfig().skin):
         regrown = f" ({r['neighbor_regrowths']} list regrowth)" if r.get("neighbor_regrowths") else ""
         dams.append(f"| Taylor–Green 3D, seed physics, nx = {r['nx']}{regrown} | {r['particles']:,} | "
-                    f"{r['particle_steps_per_s'] / 1e6:.2f} | – | {r['compile_time_s']:.1f} s | {_memory(r)} |")
+                    f"{r['particle_steps_per_s'] / 1e6:.2f} | – | {r['compile_time_s']:.1f} s | {_memory(r)} | {reference(r)} |")
     machine = f"{info['cpus']} CPU cores ({info['machine']}, JAX {info['jax']}, backend {info['backend']})"
     return (f"On {machine}; each table is one run of its part of `python experiments/benchmark.py` "
             "(stored in `experiments/results/benchmark.json`). 2D Taylor–Green (`--only taylor_green`): warm "
@@ -319,7 +325,8 @@ def table(data) -> str:
             + "\n".join(sweeps)
             + "\n\nThe dam breaks (`--only dam_break`: a cold `simulate` call per fresh process, every "
             "first-call cost included) and 3D Taylor–Green (`--only taylor_green_3d`: warm steps, a fresh "
-            "process per size), with the process's peak memory:\n\n" + "\n".join(dams))
+            "process per size), with the process's peak memory and, as this machine's speed in the same "
+            "run, the numba step at nx = 200 run right after each row:\n\n" + "\n".join(dams))
 
 
 def main(argv=None):
@@ -360,6 +367,11 @@ def main(argv=None):
     data["info"] = dict(machine=platform.machine(), processor=platform.processor(), cpus=os.cpu_count(),
                         jax=jax.__version__, backend=jax.default_backend(), device=str(jax.devices()[0]))
 
+    def machine_reference(row):
+        """The numba step at nx = 200 right after ``row``'s run: the machine's speed in this run."""
+        if args.numba_python:
+            row["numba_nx200_particle_steps_per_s"] = numba_reference(args.numba_python, args.numba_script, 200)
+
     def store(key, value):
         data[key] = value
         write_json_atomic(args.out, data)
@@ -393,10 +405,11 @@ def main(argv=None):
             proc = subprocess.run([sys.executable, __file__, "--taylor-green-3d", str(nx)], capture_output=True,
                                   text=True, check=True)
             row = json.loads(proc.stdout.strip().splitlines()[-1])
+            machine_reference(row)
             rows.append(row)
+            store("taylor_green_3d", rows)  # a run cut short keeps the sizes it finished
             print(f"TGV 3D nx={nx}: {row['particles']} particles, {row['particle_steps_per_s'] / 1e6:.2f} M "
                   f"particle-steps/s, peak memory {_memory(row)}", flush=True)
-        store("taylor_green_3d", rows)
     if "sweep" in parts:
         sweeps = []
         cases = [(1, None), (4, None)] if args.quick else [(1, None), (4, None), (16, None), (64, None), (16, 16)]
@@ -432,6 +445,7 @@ def main(argv=None):
             walls = sorted(r["wall_time_s"] for r in repeats)
             dam2 = sorted(repeats, key=lambda r: r["wall_time_s"])[1]  # the median run
             dam2.update(wall_time_s_runs=walls)
+            machine_reference(dam2)
             runs.append(dam2)
             print(f"dam break 2D dx=a/{round(1 / dam2['dx_over_a'])} (cfl {dam2['cfl']}, skin {dam2['skin']}): "
                   f"{dam2['particles']} particles to T = {dam2['T_end']}: median {dam2['wall_time_s']:.1f} s "
@@ -453,6 +467,7 @@ def main(argv=None):
                 print(f"  the same run with a filled persistent compilation cache: {cached['wall_time_s']:.1f} s "
                       f"({cached['compile_time_s']:.1f} s compiling)", flush=True)
         dam3 = fresh("--dam-break-3d", "20" if args.quick else "45")
+        machine_reference(dam3)
         print(f"dam break 3D dx=a/{round(1 / dam3['dx_over_a'])}: {dam3['particles']} particles, "
               f"{dam3['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s, peak memory "
               f"{dam3['peak_rss_bytes'] / 2**30:.2f} GiB", flush=True)
