@@ -38,6 +38,9 @@ __all__ = ["CellGrid", "CellNeighborFns", "build", "count_neighbors"]
 _PEC = partition.PartitionErrorCode
 BLOCK_CANDIDATES = 1 << 19
 """Candidates per block of the build (rows × 3^d × cell capacity)."""
+ONE_PASS_ENTRIES = 1 << 24
+"""Allocation builds the list and measures it in one program where the widest list
+(particles × 3^d × the fullest cell's count) has at most this many entries."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,6 +156,15 @@ def _ball_volume(dim: int, radius: float) -> float:
     return math.pi ** (dim / 2) / math.gamma(dim / 2 + 1) * radius ** dim
 
 
+def _density_of_rows(grid: CellGrid, dim: int, mask, r2):
+    """The largest local number density of the rows: (1 + Σ_j w_ij) / ∫ w dV with
+    w = (1 − r²/R²)² over the ball of the cut-off R."""
+    # ∫ (1 − r²/R²)² dV over the ball, as a share of its volume.
+    weight_volume = (1.0 - 2.0 * dim / (dim + 2) + dim / (dim + 4)) * _ball_volume(dim, grid.cutoff)
+    w = jnp.where(mask, (1.0 - r2 / grid.cutoff ** 2) ** 2, 0.0)
+    return jnp.max(1.0 + jnp.sum(w, axis=1)) / weight_volume
+
+
 def count_neighbors(grid: CellGrid, x, cell_capacity: int, candidates: int = BLOCK_CANDIDATES):
     """The largest number of neighbours of a particle and the largest local number density
     (traceable; ``cell_capacity`` must hold the fullest cell).
@@ -162,12 +174,9 @@ def count_neighbors(grid: CellGrid, x, cell_capacity: int, candidates: int = BLO
     one, this density does not: it is the fluid's, ordered or not."""
     dim = x.shape[1]
     ci, order, table, _ = _sorted_cells(grid, x, cell_capacity)
-    # ∫ (1 − r²/R²)² dV over the ball, as a share of its volume.
-    weight_volume = (1.0 - 2.0 * dim / (dim + 2) + dim / (dim + 4)) * _ball_volume(dim, grid.cutoff)
 
     def most(r, cand, mask, r2):
-        w = jnp.where(mask, (1.0 - r2 / grid.cutoff ** 2) ** 2, 0.0)
-        return jnp.max(jnp.sum(mask, axis=1)), jnp.max(1.0 + jnp.sum(w, axis=1)) / weight_volume
+        return jnp.max(jnp.sum(mask, axis=1)), _density_of_rows(grid, dim, mask, r2)
 
     counts, density = _blocks(grid, x, ci, order, table, most, candidates)
     return jnp.max(counts), jnp.max(density)
@@ -179,10 +188,17 @@ def _capacity(measured: int, expected: float, multiplier: float, extra: int) -> 
     return max(1, int(measured * multiplier + extra), math.ceil(expected + 2.0 * math.sqrt(max(expected, 0.0)) + extra))
 
 
-def build(grid: CellGrid, x, cell_capacity: int, capacity: int, candidates: int = BLOCK_CANDIDATES):
+def build(grid: CellGrid, x, cell_capacity: int, capacity: int, candidates: int = BLOCK_CANDIDATES,
+          *, measure: bool = False):
     """The dense list ``[n, capacity]`` of positions ``x`` (in the box frame) and its error
-    code (`partition.PartitionErrorCode` bits: a row or a cell overflowed)."""
-    n = x.shape[0]
+    code (`partition.PartitionErrorCode` bits: a row or a cell overflowed); with ``measure``
+    also the largest number of neighbours of a particle and the largest local number density
+    (as `count_neighbors` gives them).
+
+    A row's neighbours come in the same order whatever ``cell_capacity`` and ``capacity``
+    are (the candidates' order, padding skipped), so a list built with more room, cut to
+    ``capacity`` columns, is the list built with ``capacity``."""
+    n, dim = x.shape
     # The list is piecewise constant in x: no derivative flows through it, and none of the
     # build's intermediates is kept for a backward pass.
     x = jax.lax.stop_gradient(x)
@@ -193,14 +209,17 @@ def build(grid: CellGrid, x, cell_capacity: int, capacity: int, candidates: int 
         slot = jnp.where(mask, cs - 1, capacity)  # a full row's extra pairs fall beyond capacity + 1: dropped
         rows = jnp.arange(r.shape[0])[:, None]
         packed = jnp.full((r.shape[0], capacity + 1), n, jnp.int32).at[rows, slot].set(cand, mode="drop")
-        return packed[:, :capacity], jnp.max(cs[:, -1])
+        out = (packed[:, :capacity], jnp.max(cs[:, -1]))
+        return out + (_density_of_rows(grid, dim, mask, r2),) if measure else out
 
-    packed, most = _blocks(grid, x, ci, order, table, pack, candidates)
+    packed, most, *density = _blocks(grid, x, ci, order, table, pack, candidates)
     in_cell_order = packed.reshape(-1, capacity)[:n]
     inverse = jnp.zeros(n, jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
     idx = in_cell_order[inverse]
     code = (jnp.where(jnp.max(most) > capacity, int(_PEC.NEIGHBOR_LIST_OVERFLOW), 0)
             | jnp.where(max_cell > cell_capacity, int(_PEC.CELL_LIST_OVERFLOW), 0)).astype(jnp.uint8)
+    if measure:
+        return idx, code, jnp.max(most), jnp.max(density[0])
     return idx, code
 
 
@@ -214,34 +233,55 @@ class CellNeighborFns:
       capacity_multiplier: head-room of the row and cell capacities over the occupancy found
         at allocation.
       candidates: candidates per block of the build.
+      one_pass_entries: the largest list (entries) that allocation builds at its widest in
+        one program, measuring it as it goes (see `allocate`).
     """
 
     def __init__(self, displacement, grid: CellGrid, skin: float, capacity_multiplier: float,
-                 candidates: int = BLOCK_CANDIDATES):
+                 candidates: int = BLOCK_CANDIDATES, one_pass_entries: int = ONE_PASS_ENTRIES):
         self.displacement = displacement
         self.grid = grid
         self.threshold_sq = (0.5 * skin) ** 2
         self.capacity_multiplier = capacity_multiplier
         self.candidates = candidates
+        self.one_pass_entries = one_pass_entries
         self._count = jax.jit(lambda x, c: count_neighbors(grid, x, c, candidates), static_argnums=1)
         self._build = jax.jit(lambda x, c, k: build(grid, x, c, k, candidates), static_argnums=(1, 2))
+        self._measured = jax.jit(lambda x, c, k: build(grid, x, c, k, candidates, measure=True),
+                                 static_argnums=(1, 2))
 
     def allocate(self, x, extra_capacity: int = 0) -> partition.NeighborList:
         """A new list for positions ``x`` in the box frame (on the host; not under `jit`);
-        ``extra_capacity`` slots are added to every row and to every cell, as jax-md does."""
+        ``extra_capacity`` slots are added to every row and to every cell, as jax-md does.
+
+        Where the widest list fits ``one_pass_entries``, one program builds it (every
+        candidate of the fullest cells has a slot) and measures the occupancy, and the host
+        cuts it to the capacity; else one program measures and a second builds."""
         x = jnp.asarray(x)
+        n = x.shape[0]
         # The cell counts on the host (no small eager programs compiled for them).
         cid = self.grid.linear(self.grid.cell_of(np.asarray(x), np), np)
-        most_in_cell = int(np.bincount(cid, minlength=self.grid.count).max()) if len(cid) else 0
-        most, density = self._count(x, max(1, most_in_cell))
+        most_in_cell = max(1, int(np.bincount(cid, minlength=self.grid.count).max()) if n else 0)
+        widest = len(self.grid.offsets()) * most_in_cell
+        one_pass = n * widest <= self.one_pass_entries
+        if one_pass:
+            wide, _, most, density = self._measured(x, most_in_cell, widest)
+        else:
+            most, density = self._count(x, most_in_cell)
         most, density = int(most), float(density)
         # A row's expected neighbours: its ball's particles but itself.
         capacity = _capacity(most, density * _ball_volume(self.grid.dim, self.grid.cutoff) - 1.0,
                              self.capacity_multiplier, extra_capacity)
         cell_capacity = _capacity(most_in_cell, density * math.prod(self.grid.size), self.capacity_multiplier,
                                   extra_capacity)
-        idx, code = self._build(x, cell_capacity, capacity)
-        return self._list(idx, x, code, cell_capacity, capacity)
+        if not one_pass:
+            idx, code = self._build(x, cell_capacity, capacity)
+            return self._list(idx, x, code, cell_capacity, capacity)
+        # No row holds more than ``most`` <= ``capacity`` pairs, and no cell more than its count.
+        idx = np.full((n, capacity), n, np.int32)
+        kept = min(capacity, widest)
+        idx[:, :kept] = np.asarray(wide)[:, :kept]
+        return self._list(jnp.asarray(idx), x, jnp.asarray(np.uint8(0)), cell_capacity, capacity)
 
     def update(self, x, nbrs: partition.NeighborList, **unused) -> partition.NeighborList:
         """The list at positions ``x``: rebuilt when a particle has moved half the skin since

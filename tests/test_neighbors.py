@@ -9,6 +9,7 @@ import pytest
 from jax_md import partition
 
 import jaxsph as js
+from jaxsph.cell_list import CellGrid, CellNeighborFns
 from jaxsph.neighbors import make_neighbor_fn, make_space, to_box
 
 
@@ -68,6 +69,26 @@ def test_cells_build_lists_the_pairs_brute_force_finds_as_jax_md_does(case, dtyp
     rows = np.asarray(ours.idx)
     assert np.all(rows != np.arange(n)[:, None])
     assert all(len(set(r[r < n].tolist())) == np.sum(r < n) for r in rows)  # no pair twice
+
+
+@pytest.mark.parametrize("case", ["walled 2D", "thin periodic strip", "box 3D"])
+def test_allocation_in_one_program_equals_measuring_then_building(case):
+    """A list built at its widest while it is measured, then cut to the capacity, is the list
+    of a count followed by a build at that capacity (the path of lists too large for one pass)."""
+    domain, dx = CASES[case]
+    h = 2.0 * dx
+    skin = 0.3 * h
+    lower, upper = np.asarray(domain.lower), np.asarray(domain.upper)
+    x = _cloud(lower, upper, dx, seed=7)
+    x = np.where(domain.periodic, lower + np.mod(x - lower, upper - lower), x)
+    sp = make_space(domain, h + skin, np.float32)
+    xb = to_box(sp, jnp.asarray(x, np.float32))
+    grid = CellGrid.make(sp.box, domain.periodic, h + skin)
+    one, two = (CellNeighborFns(sp.displacement, grid, skin, 1.25, one_pass_entries=entries).allocate(xb, 3)
+                for entries in (1 << 30, 0))
+    assert (one.idx.shape, one.cell_list_capacity) == (two.idx.shape, two.cell_list_capacity)
+    np.testing.assert_array_equal(one.idx, two.idx)
+    assert int(one.error.code) == int(two.error.code) == 0
 
 
 def test_a_list_allocated_on_a_lattice_holds_the_disordered_flow():
