@@ -2,7 +2,7 @@
 
 (a) The viscosity of a Taylor–Green flow from a synthetic observed trajectory: the observation
     is a rollout at ν_true; the fit starts from 3 ν_true and minimises the relative
-    mean-square velocity misfit over log ν with Adam.
+    mean-square velocity misfit over log ν with L-BFGS (optax's, with a backtracking line search).
 (b) Viscosity and stiffness together from a 2D dam break's front history: the observation is
     the front x_f(t) of a rollout at (ν_true, k_true) (Morris viscosity, Tait EOS with
     c0 = 3 sqrt(2gH), where the front depends on the stiffness at all); the fit
@@ -37,27 +37,35 @@ from jaxsph.io import atomic_path
 RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
 
-def fit_viscosity(scene, nu_true, nu_start, *, n_steps=60, save_every=20, learning_rate=0.1,
-                  max_iter=200, tol=1e-8):
-    """Adam on log ν until the relative misfit falls below ``tol``; returns the history."""
+def fit_viscosity(scene, nu_true, nu_start, *, n_steps=60, save_every=20, max_iter=50, tol=1e-8):
+    """L-BFGS (optax, with a backtracking line search) on log ν until the relative misfit falls
+    below ``tol``; returns the history (iteration, misfit, ν), one row per gradient."""
     observed = js.rollout(scene, scene.params.replace(nu=nu_true), n_steps=n_steps, save_every=save_every).v
 
     def loss(log_nu):
         traj = js.rollout(scene, scene.params.replace(nu=jnp.exp(log_nu)), n_steps=n_steps, save_every=save_every)
         return jnp.mean((traj.v - observed) ** 2) / jnp.mean(observed**2)
 
+    # The line search tries steps on the misfit alone; the gradient is one program, the
+    # search (forward rollouts only) another.
+    opt = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=15))
     value_and_grad = js.compiler.jit(jax.value_and_grad(loss))
-    opt = optax.adam(learning_rate)
+
+    @js.compiler.jit
+    def step(log_nu, opt_state, value, grad):
+        updates, opt_state = opt.update(grad, opt_state, log_nu, value=value, grad=grad, value_fn=loss)
+        return optax.apply_updates(log_nu, updates), opt_state
+
     log_nu = jnp.log(jnp.asarray(nu_start, dtype=observed.dtype))
-    opt_state = opt.init(log_nu)
+    # Strongly typed leaves, as the step returns them: the step compiles once.
+    opt_state = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype=a.dtype), opt.init(log_nu))
     history = []
     for it in range(max_iter):
         value, grad = value_and_grad(log_nu)
         history.append((it, float(value), float(jnp.exp(log_nu))))
         if float(value) < tol:
             break
-        updates, opt_state = opt.update(grad, opt_state, log_nu)
-        log_nu = optax.apply_updates(log_nu, updates)
+        log_nu, opt_state = step(log_nu, opt_state, value, grad)
     return history
 
 
@@ -199,10 +207,10 @@ def main(argv=None):
     h = np.asarray(history)
     fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.5))
     a.semilogy(h[:, 0], h[:, 1], "o-", ms=3)
-    a.set_xlabel("Adam iteration"), a.set_ylabel("relative velocity misfit")
+    a.set_xlabel("L-BFGS iteration"), a.set_ylabel("relative velocity misfit")
     b.plot(h[:, 0], h[:, 2], "o-", ms=3, label="estimate")
     b.axhline(nu_true, color="k", lw=1, label="true ν")
-    b.set_xlabel("Adam iteration"), b.set_ylabel("ν (m²/s)"), b.legend()
+    b.set_xlabel("L-BFGS iteration"), b.set_ylabel("ν (m²/s)"), b.legend()
     fig.suptitle(f"Taylor–Green nx = {nx}: viscosity from a synthetic trajectory")
     fig.tight_layout()
     png = os.path.join(RESULTS, "inverse_viscosity.png")

@@ -18,8 +18,8 @@ _spec.loader.exec_module(inverse)
 def test_viscosity_recovered_within_one_percent():
     scene = js.scenes.taylor_green(nx=16, reynolds=100.0, h_over_dx=3.0, dtype=np.float64)
     scene = scene.replace(params=scene.params.replace(dt=2e-3))
-    history = inverse.fit_viscosity(scene, 0.01, 0.03, max_iter=200)
+    history = inverse.fit_viscosity(scene, 0.01, 0.03, max_iter=50)
     it, misfit, nu = history[-1]
-    print(f"nu = {nu:.6g} after {it} Adam iterations, misfit {misfit:.2e}")
-    assert it < 200
+    print(f"nu = {nu:.6g} after {it} L-BFGS iterations, misfit {misfit:.2e}")
+    assert misfit < 1e-8  # stopped on the tolerance, not on max_iter
     assert abs(nu / 0.01 - 1.0) < 0.01
