@@ -310,11 +310,16 @@ def table(data) -> str:
         else:
             dams.append(f"| dam break 3D, dx = a/{round(1 / r['dx_over_a'])}, cubic spline | {r['particles']:,} | "
                         f"{r['particle_steps_per_s'] / 1e6:.2f} | – | – | {_memory(r)} | {reference(r)} |")
+    tgv3 = ["| case | particles | M particle-steps/s | list regrowths in a run | compiling | peak memory "
+            "| numba step (2D, nx = 200) right after, M/s |",
+            "| --- | --- | --- | --- | --- | --- | --- |"]
     # Rows stored without the skin they ran with, or with another one, are not the code's.
     for r in (r for r in data.get("taylor_green_3d", []) if r.get("skin") == js.NeighborConfig().skin):
-        regrown = f" ({r['neighbor_regrowths']} list regrowth)" if r.get("neighbor_regrowths") else ""
-        dams.append(f"| Taylor–Green 3D, seed physics, nx = {r['nx']}{regrown} | {r['particles']:,} | "
-                    f"{r['particle_steps_per_s'] / 1e6:.2f} | – | {r['compile_time_s']:.1f} s | {_memory(r)} | {reference(r)} |")
+        tgv3.append(f"| Taylor–Green 3D, seed physics, nx = {r['nx']} | {r['particles']:,} | "
+                    f"{r['particle_steps_per_s'] / 1e6:.2f} | {r.get('neighbor_regrowths', '–')} | "
+                    f"{r['compile_time_s']:.1f} s | {_memory(r)} | {reference(r)} |")
+    if len(tgv3) == 2:
+        tgv3 = ["(no rows at the current default skin: run `--only taylor_green_3d`)"]
     machine = f"{info['cpus']} CPU cores ({info['machine']}, JAX {info['jax']}, backend {info['backend']})"
     return (f"On {machine}; each table is one run of its part of `python experiments/benchmark.py` "
             "(stored in `experiments/results/benchmark.json`). 2D Taylor–Green (`--only taylor_green`): warm "
@@ -324,9 +329,11 @@ def table(data) -> str:
             + "\n\nSweeps (`--only sweep`): warm runs of the compiled loop, compilation apart:\n\n"
             + "\n".join(sweeps)
             + "\n\nThe dam breaks (`--only dam_break`: a cold `simulate` call per fresh process, every "
-            "first-call cost included) and 3D Taylor–Green (`--only taylor_green_3d`: warm steps, a fresh "
-            "process per size), with the process's peak memory and, as this machine's speed in the same "
-            "run, the numba step at nx = 200 run right after each row:\n\n" + "\n".join(dams))
+            "first-call cost included), with the process's peak memory and, as this machine's speed in the "
+            "same run, the numba step at nx = 200 run right after each row:\n\n" + "\n".join(dams)
+            + "\n\n3D Taylor–Green (`--only taylor_green_3d`: warm steps, the medians of three runs of N and "
+            "of 2N steps, a fresh process per size), with the process's peak memory and the numba step run "
+            "right after each size:\n\n" + "\n".join(tgv3))
 
 
 def main(argv=None):
