@@ -156,9 +156,10 @@ def _ball_volume(dim: int, radius: float) -> float:
     return math.pi ** (dim / 2) / math.gamma(dim / 2 + 1) * radius ** dim
 
 
-def _density_of_rows(grid: CellGrid, dim: int, mask, r2):
+def _density_of_rows(grid: CellGrid, mask, r2):
     """The largest local number density of the rows: (1 + Σ_j w_ij) / ∫ w dV with
     w = (1 − r²/R²)² over the ball of the cut-off R."""
+    dim = grid.dim
     # ∫ (1 − r²/R²)² dV over the ball, as a share of its volume.
     weight_volume = (1.0 - 2.0 * dim / (dim + 2) + dim / (dim + 4)) * _ball_volume(dim, grid.cutoff)
     w = jnp.where(mask, (1.0 - r2 / grid.cutoff ** 2) ** 2, 0.0)
@@ -172,11 +173,10 @@ def count_neighbors(grid: CellGrid, x, cell_capacity: int, candidates: int = BLO
     The density of a particle is (1 + Σ_j w_ij) / ∫ w dV with w = (1 − r²/R²)² over the ball
     of the cut-off R. Where a count jumps by a whole lattice shell as the cut-off crosses
     one, this density does not: it is the fluid's, ordered or not."""
-    dim = x.shape[1]
     ci, order, table, _ = _sorted_cells(grid, x, cell_capacity)
 
     def most(r, cand, mask, r2):
-        return jnp.max(jnp.sum(mask, axis=1)), _density_of_rows(grid, dim, mask, r2)
+        return jnp.max(jnp.sum(mask, axis=1)), _density_of_rows(grid, mask, r2)
 
     counts, density = _blocks(grid, x, ci, order, table, most, candidates)
     return jnp.max(counts), jnp.max(density)
@@ -198,7 +198,7 @@ def build(grid: CellGrid, x, cell_capacity: int, capacity: int, candidates: int 
     A row's neighbours come in the same order whatever ``cell_capacity`` and ``capacity``
     are (the candidates' order, padding skipped), so a list built with more room, cut to
     ``capacity`` columns, is the list built with ``capacity``."""
-    n, dim = x.shape
+    n = x.shape[0]
     # The list is piecewise constant in x: no derivative flows through it, and none of the
     # build's intermediates is kept for a backward pass.
     x = jax.lax.stop_gradient(x)
@@ -210,7 +210,7 @@ def build(grid: CellGrid, x, cell_capacity: int, capacity: int, candidates: int 
         rows = jnp.arange(r.shape[0])[:, None]
         packed = jnp.full((r.shape[0], capacity + 1), n, jnp.int32).at[rows, slot].set(cand, mode="drop")
         out = (packed[:, :capacity], jnp.max(cs[:, -1]))
-        return out + (_density_of_rows(grid, dim, mask, r2),) if measure else out
+        return out + (_density_of_rows(grid, mask, r2),) if measure else out
 
     packed, most, *density = _blocks(grid, x, ci, order, table, pack, candidates)
     in_cell_order = packed.reshape(-1, capacity)[:n]
@@ -265,7 +265,7 @@ class CellNeighborFns:
         widest = len(self.grid.offsets()) * most_in_cell
         one_pass = n * widest <= self.one_pass_entries
         if one_pass:
-            wide, _, most, density = self._measured(x, most_in_cell, widest)
+            wide, code, most, density = self._measured(x, most_in_cell, widest)
         else:
             most, density = self._count(x, most_in_cell)
         most, density = int(most), float(density)
@@ -277,11 +277,12 @@ class CellNeighborFns:
         if not one_pass:
             idx, code = self._build(x, cell_capacity, capacity)
             return self._list(idx, x, code, cell_capacity, capacity)
-        # No row holds more than ``most`` <= ``capacity`` pairs, and no cell more than its count.
+        # No row holds more than ``most`` <= ``capacity`` pairs: the cut loses none, and the
+        # wide build's error code is the cut list's.
         idx = np.full((n, capacity), n, np.int32)
         kept = min(capacity, widest)
         idx[:, :kept] = np.asarray(wide)[:, :kept]
-        return self._list(jnp.asarray(idx), x, jnp.asarray(np.uint8(0)), cell_capacity, capacity)
+        return self._list(jnp.asarray(idx), x, code, cell_capacity, capacity)
 
     def update(self, x, nbrs: partition.NeighborList, **unused) -> partition.NeighborList:
         """The list at positions ``x``: rebuilt when a particle has moved half the skin since

@@ -48,7 +48,6 @@ def interpolate(points, x, m, rho, field, kernel: Kernel, h, *, displacement=Non
 def _interpolate(points, x, m, rho, field, h, *, kernel, displacement, shepard, block):
     # One compiled program per shape and kernel: probes and centre lines are read frame by
     # frame, and run eagerly each call would compile its block loop anew.
-    x = jnp.asarray(x)
     points = jnp.asarray(points, x.dtype)
     field = jnp.asarray(field, x.dtype)
     vol = m / rho
