@@ -95,17 +95,18 @@ def _seed_taylor_green(nx, dtype, dim=2):
 
 def _warm_runs(scene, dt, short_steps, long_steps, repeats):
     """A cold run of ``short_steps``, then ``repeats`` warm runs of ``short_steps`` and of
-    ``long_steps`` steps taken in turn: (cold result, short results, long results)."""
-    cold = js.simulate(scene, t_end=dt * short_steps, n_frames=2)
-    short, long = [], []
+    ``long_steps`` steps taken in turn: (the cold run's compile time, the wall times of the
+    short runs, those of the long runs, the last long run's `Result`). Every other `Result`
+    is dropped as soon as its time is read, so that the process's peak memory is that of
+    one run's frames, not of all of them."""
+    compile_time = js.simulate(scene, t_end=dt * short_steps, n_frames=2).compile_time
+    short, long, last = [], [], None
     for _ in range(repeats):
-        short.append(js.simulate(scene, t_end=dt * short_steps, n_frames=2))
-        long.append(js.simulate(scene, t_end=dt * long_steps, n_frames=2))
-    return cold, short, long
-
-
-def _median_wall(results):
-    return float(np.median([r.wall_time for r in results]))
+        short.append(js.simulate(scene, t_end=dt * short_steps, n_frames=2).wall_time)
+        last = None
+        last = js.simulate(scene, t_end=dt * long_steps, n_frames=2)
+        long.append(last.wall_time)
+    return compile_time, short, long, last
 
 
 def bench_tgv(nx, dtype, n_steps, repeats=3):
@@ -115,16 +116,15 @@ def bench_tgv(nx, dtype, n_steps, repeats=3):
     the neighbour-list regrowths of a run, the compile time of the first run and the
     neighbour list's share of the step."""
     scene, dt = _seed_taylor_green(nx, dtype)
-    cold, short, long = _warm_runs(scene, dt, n_steps // 2, n_steps, repeats)
-    t_long = _median_wall(long)
-    run = long[-1]
+    compile_time, short, long, run = _warm_runs(scene, dt, n_steps // 2, n_steps, repeats)
+    t_long = float(np.median(long))
     n = scene.state.n
     rate = run.steps * n / t_long
     share = _neighbor_update_time(scene, n_steps) / (t_long / run.steps)
     return dict(
         scene="taylor_green_2d", nx=nx, dtype=np.dtype(dtype).name, particles=n, steps=run.steps,
         particle_steps_per_s=rate, ns_per_particle_step=1e9 / rate,
-        call_overhead_s=max(0.0, 2 * _median_wall(short) - t_long), compile_time_s=cold.compile_time,
+        call_overhead_s=max(0.0, 2 * float(np.median(short)) - t_long), compile_time_s=compile_time,
         neighbor_share=share, neighbor_regrowths=run.neighbor_regrowths,
     )
 
@@ -136,13 +136,13 @@ def bench_tgv_3d(nx, n_steps=5, repeats=3):
     the host-side allocation of the neighbour list cancels) and the peak memory of the
     process (run it in a fresh process)."""
     scene, dt = _seed_taylor_green(nx, np.float32, dim=3)
-    cold, short, long = _warm_runs(scene, dt, n_steps, 2 * n_steps, repeats)
+    compile_time, short, long, run = _warm_runs(scene, dt, n_steps, 2 * n_steps, repeats)
     n = scene.state.n
-    steps = long[-1].steps - short[-1].steps
+    steps = run.steps - n_steps
     return dict(scene="taylor_green_3d", nx=nx, particles=n, steps=steps,
-                particle_steps_per_s=steps * n / (_median_wall(long) - _median_wall(short)),
-                compile_time_s=cold.compile_time, peak_rss_bytes=_peak_rss(),
-                neighbor_regrowths=long[-1].neighbor_regrowths, skin=js.NeighborConfig().skin)
+                particle_steps_per_s=steps * n / (float(np.median(long)) - float(np.median(short))),
+                compile_time_s=compile_time, peak_rss_bytes=_peak_rss(),
+                neighbor_regrowths=run.neighbor_regrowths, skin=js.NeighborConfig().skin)
 
 
 NUMBA_SCRIPT = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "bench", "limit_numba.py")

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import partition
 
-__all__ = ["CellGrid", "CellNeighborFns", "build", "count_neighbors"]
+__all__ = ["CellGrid", "CellNeighborFns", "build", "clamped", "count_neighbors", "take"]
 
 _PEC = partition.PartitionErrorCode
 BLOCK_CANDIDATES = 1 << 19
@@ -97,6 +97,20 @@ class CellGrid:
         return xp.sum(c * mult, axis=-1)
 
 
+def clamped(i, rows: int):
+    """Non-negative indices ``i`` as gather indices into ``rows`` rows: anything above
+    ``rows`` − 1 (a list's padding index n) clamped to it, unsigned, so that a gather through
+    `take` needs no index normalisation or bounds handling of its own (the caller masks what
+    a clamped index reads)."""
+    return jnp.minimum(i, rows - 1).astype(jnp.uint32)
+
+
+def take(a, i):
+    """Rows ``a[i]`` of ``a`` at indices made by `clamped`: a gather with no index
+    normalisation or bounds handling (docs/architecture.md, Gathers)."""
+    return jnp.asarray(a).at[i].get(mode="promise_in_bounds")
+
+
 def _sorted_cells(grid: CellGrid, x, cell_capacity: int):
     """Cell coordinates, cell order of the particles, the cell table and its largest count."""
     n = x.shape[0]
@@ -106,7 +120,7 @@ def _sorted_cells(grid: CellGrid, x, cell_capacity: int):
     counts = jnp.zeros(grid.count, jnp.int32).at[cid].add(1)
     starts = jnp.cumsum(counts) - counts
     slot = jnp.arange(cell_capacity, dtype=jnp.int32)
-    table = jnp.where(slot[None, :] < counts[:, None], order[jnp.minimum(starts[:, None] + slot[None, :], n - 1)], n)
+    table = jnp.where(slot[None, :] < counts[:, None], take(order, clamped(starts[:, None] + slot[None, :], n)), n)
     table = jnp.concatenate([table, jnp.full((1, cell_capacity), n, jnp.int32)])
     return ci, order, table, jnp.max(counts)
 
@@ -128,7 +142,8 @@ def _blocks(grid: CellGrid, x, ci, order, table, row_fn, candidates: int):
     cutoff_sq = jnp.asarray(grid.cutoff ** 2, x.dtype)
 
     def one(r):
-        nc = cp[r][:, None, :] + offsets[None, :, :]  # [B, S, d]
+        ri = clamped(r, n + 1)
+        nc = take(cp, ri)[:, None, :] + offsets[None, :, :]  # [B, S, d]
         inside = jnp.ones(nc.shape[:2], bool)
         for a in range(d):
             if periodic[a]:
@@ -136,11 +151,12 @@ def _blocks(grid: CellGrid, x, ci, order, table, row_fn, candidates: int):
             else:
                 inside &= (nc[..., a] >= 0) & (nc[..., a] < cells[a])
         ncid = jnp.where(inside, grid.linear(nc), grid.count)
-        cand = table[ncid].reshape(r.shape[0], -1)  # [B, S·capacity]
-        xr = xp[r]
+        cand = take(table, clamped(ncid, table.shape[0])).reshape(r.shape[0], -1)  # [B, S·capacity]
+        ci_cand = clamped(cand, n + 1)
+        xr = take(xp, ri)
         r2 = jnp.zeros(cand.shape, x.dtype)
         for a in range(d):
-            dxa = xr[:, a, None] - xp[cand, a]
+            dxa = xr[:, a, None] - take(xp[:, a], ci_cand)
             if periodic[a]:
                 length = jnp.asarray(grid.box[a], x.dtype)
                 dxa = dxa - length * jnp.round(dxa / length)
@@ -215,7 +231,7 @@ def build(grid: CellGrid, x, cell_capacity: int, capacity: int, candidates: int 
     packed, most, *density = _blocks(grid, x, ci, order, table, pack, candidates)
     in_cell_order = packed.reshape(-1, capacity)[:n]
     inverse = jnp.zeros(n, jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
-    idx = in_cell_order[inverse]
+    idx = take(in_cell_order, clamped(inverse, n))
     code = (jnp.where(jnp.max(most) > capacity, int(_PEC.NEIGHBOR_LIST_OVERFLOW), 0)
             | jnp.where(max_cell > cell_capacity, int(_PEC.CELL_LIST_OVERFLOW), 0)).astype(jnp.uint8)
     if measure:

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxsph.neighbors import gather, own, pair_difference
+from jaxsph.neighbors import clamped, gather, own, pair_difference, take
 
 __all__ = [
     "gravity_acceleration",
@@ -87,7 +87,7 @@ def transport_shift(pairs, grad_w, m, rho, params):
 def transport_stress_pairs(pairs, grad_w, m, rho, v, v_transport):
     """Pair terms ``[n, d, k]`` of the transport-velocity extra stress."""
     a = v[:, :, None] * (v_transport - v)[:, None, :] / rho[:, None, None]  # A/ρ², [n, d, d]
-    a_ab = a[:, :, :, None] + jnp.moveaxis(a[jnp.minimum(pairs.idx, a.shape[0] - 1)], 1, 3)
+    a_ab = a[:, :, :, None] + jnp.moveaxis(take(a, clamped(pairs.idx, a.shape[0])), 1, 3)
     return gather(m, pairs.idx)[:, None, :] * jnp.sum(a_ab * grad_w[:, None, :, :], axis=2)
 
 

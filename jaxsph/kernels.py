@@ -66,24 +66,29 @@ class Kernel:
     def _norm(self, h, extra_power: int):
         return self.sigma / h ** (self.dim + extra_power)
 
+    @staticmethod
+    def _q(r, h):
+        # One reciprocal of the scalar h, then a product per pair (a division per pair costs more).
+        return r * (1.0 / h)
+
     def w(self, r, h):
         """W(r, h) for distance r >= 0 and support radius h; same shape as r."""
-        q = r / h
+        q = self._q(r, h)
         return self._norm(h, 0) * self._f(q, 0)
 
     def dw_dr(self, r, h):
         """∂W/∂r (≤ 0), same shape as r."""
-        q = r / h
+        q = self._q(r, h)
         return self._norm(h, 1) * self._f(q, 1)
 
     def d2w_dr2(self, r, h):
         """∂²W/∂r², same shape as r."""
-        q = r / h
+        q = self._q(r, h)
         return self._norm(h, 2) * self._f(q, 2)
 
     def dw_dr_over_r(self, r, h):
         """(∂W/∂r)/r, finite at r = 0 where it tends to ∂²W/∂r²(0)."""
-        q = r / h
+        q = self._q(r, h)
         # f'(q)/q has a finite limit f''(0) at q = 0 because f'(0) = 0 for all kernels here;
         # below q_small use its Taylor series so that the value and its gradient stay finite.
         q_small = jnp.sqrt(jnp.finfo(q.dtype).eps)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import partition, space
 
-from jaxsph.cell_list import CellGrid, CellNeighborFns
+from jaxsph.cell_list import CellGrid, CellNeighborFns, clamped, take
 from jaxsph.errors import ConfigError
 
 __all__ = [
@@ -34,6 +34,7 @@ __all__ = [
     "Pairs",
     "Space",
     "allocate",
+    "clamped",
     "gather",
     "gather_vector",
     "make_neighbor_fn",
@@ -43,6 +44,7 @@ __all__ = [
     "pair_geometry",
     "pair_sum",
     "row_block",
+    "take",
 ]
 
 
@@ -258,16 +260,16 @@ def pair_difference(a, pairs: Pairs):
 
 def gather(a, idx):
     """Per-particle scalars ``a`` ``[n]`` at the neighbour slots ``idx`` ``[n, k]``."""
-    return a[jnp.minimum(idx, a.shape[0] - 1)]
+    return take(a, clamped(idx, a.shape[0]))
 
 
 def gather_vector(a, idx):
     """Per-particle vectors ``a`` ``[n, d]`` at the neighbour slots, as ``[n, d, k]``.
 
-    Gathered one component at a time (``a.T[:, idx]``): on XLA:CPU about twice as fast as
-    gathering whole rows and moving the component axis after.
+    Gathered one component at a time (``a.T[:, idx]``, through `take`) rather than as whole
+    rows with the component axis moved after (docs/architecture.md, Gathers).
     """
-    return jnp.transpose(a.T[:, jnp.minimum(idx, a.shape[0] - 1)], (1, 0, 2))
+    return jnp.transpose(jnp.asarray(a).T.at[:, clamped(idx, a.shape[0])].get(mode="promise_in_bounds"), (1, 0, 2))
 
 
 def pair_sum(coef, vec):
@@ -290,7 +292,7 @@ def pair_geometry(displacement, x, idx, h, offset=None) -> Pairs:
     if isinstance(displacement, Space):
         dx = displacement.pair_displacement(x, idx, x_rows)
     else:
-        xb = x[jnp.minimum(idx, n - 1)]
+        xb = take(x, clamped(idx, n))
         dx = jnp.swapaxes(jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(x if x_rows is None else x_rows, xb), 1, 2)
     r2 = jnp.sum(dx * dx, axis=1)
     h2 = h * h
