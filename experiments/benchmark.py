@@ -96,17 +96,19 @@ def _seed_taylor_green(nx, dtype, dim=2):
 def _warm_runs(scene, dt, short_steps, long_steps, repeats):
     """A cold run of ``short_steps``, then ``repeats`` warm runs of ``short_steps`` and of
     ``long_steps`` steps taken in turn: (the cold run's compile time, the wall times of the
-    short runs, those of the long runs, the last long run's `Result`). Every other `Result`
-    is dropped as soon as its time is read, so that the process's peak memory is that of
-    one run's frames, not of all of them."""
+    short runs, those of the long runs, the steps a short run took, the last long run's
+    `Result`). Every other `Result` is dropped as soon as its time is read, so that the
+    process's peak memory is that of one run's frames, not of all of them."""
     compile_time = js.simulate(scene, t_end=dt * short_steps, n_frames=2).compile_time
     short, long, last = [], [], None
     for _ in range(repeats):
-        short.append(js.simulate(scene, t_end=dt * short_steps, n_frames=2).wall_time)
-        last = None
+        run = js.simulate(scene, t_end=dt * short_steps, n_frames=2)
+        short.append(run.wall_time)
+        taken = run.steps
+        run = last = None  # the previous results go before the next run allocates its own
         last = js.simulate(scene, t_end=dt * long_steps, n_frames=2)
         long.append(last.wall_time)
-    return compile_time, short, long, last
+    return compile_time, short, long, taken, last
 
 
 def bench_tgv(nx, dtype, n_steps, repeats=3):
@@ -116,7 +118,7 @@ def bench_tgv(nx, dtype, n_steps, repeats=3):
     the neighbour-list regrowths of a run, the compile time of the first run and the
     neighbour list's share of the step."""
     scene, dt = _seed_taylor_green(nx, dtype)
-    compile_time, short, long, run = _warm_runs(scene, dt, n_steps // 2, n_steps, repeats)
+    compile_time, short, long, _, run = _warm_runs(scene, dt, n_steps // 2, n_steps, repeats)
     t_long = float(np.median(long))
     n = scene.state.n
     rate = run.steps * n / t_long
@@ -136,9 +138,9 @@ def bench_tgv_3d(nx, n_steps=5, repeats=3):
     the host-side allocation of the neighbour list cancels) and the peak memory of the
     process (run it in a fresh process)."""
     scene, dt = _seed_taylor_green(nx, np.float32, dim=3)
-    compile_time, short, long, run = _warm_runs(scene, dt, n_steps, 2 * n_steps, repeats)
+    compile_time, short, long, short_taken, run = _warm_runs(scene, dt, n_steps, 2 * n_steps, repeats)
     n = scene.state.n
-    steps = run.steps - n_steps
+    steps = run.steps - short_taken
     return dict(scene="taylor_green_3d", nx=nx, particles=n, steps=steps,
                 particle_steps_per_s=steps * n / (float(np.median(long)) - float(np.median(short))),
                 compile_time_s=compile_time, peak_rss_bytes=_peak_rss(),
