@@ -73,12 +73,20 @@ class Space:
         ``x_rows`` are the positions of the rows of ``idx`` (``x`` itself when None). The same
         minimum-image wrap as ``displacement`` (jax-md's ``periodic_displacement``), applied
         to the whole ``[rows, d, k]`` block at once.
+
+        The image is d − L·round(d/L) on the periodic axes (L = 0 on the others): products
+        and a rounding only, exact where |d| < L/2. (jax-md's ``mod(d + L/2, L) − L/2``
+        rounds d + L/2 first, and XLA:CPU emits a remainder whose divisor it cannot fold,
+        as in the body of a loop over tiles, as a scalar library call per element.)
         """
         d = (x if x_rows is None else x_rows)[:, :, None] - gather_vector(x, idx)
         if not self.domain.any_periodic:
             return d
-        box = jnp.asarray(self.box, dtype=x.dtype)[None, :, None]
-        return space.periodic_displacement(box, d)
+        periodic = np.asarray(self.domain.periodic)
+        box = np.asarray(self.box)
+        length = jnp.asarray(np.where(periodic, box, 0.0), x.dtype)[None, :, None]
+        inverse = jnp.asarray(np.where(periodic, 1.0 / box, 0.0), x.dtype)[None, :, None]
+        return d - length * jnp.round(d * inverse)
 
     def wrap(self, x):
         """Map positions on periodic axes back into [lower, upper); other axes unchanged."""

@@ -117,6 +117,21 @@ def tile_rows(n: int, k: int, dim: int, itemsize: int, terms) -> int | None:
     return rows if terms.row_local and long_enough else None
 
 
+def stored(make, always):
+    """``make()``, its arrays stored in buffers of their own: the result of a conditional on
+    ``always`` (a traced predicate that is always true).
+
+    XLA:CPU drops optimisation barriers. Inside the loop over tiles, a tile's pair data with
+    one consumer per pass would be fused into that pass's reductions and re-derived there,
+    slot by slot, in a scalar loop; a conditional's results are buffers, so the reductions
+    read stored pair data, as they do for a whole list.
+    """
+    def blank():
+        return jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(make))
+
+    return jax.lax.cond(always, make, blank)
+
+
 def make_rhs(model, sp, rows: RowBlocks | None = None):
     """Build the right-hand side for ``model`` in the `Space` ``sp`` (see module docstring).
 
@@ -156,7 +171,8 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
             size = min(tile, hi - lo)
             count = -(-(hi - lo) // size)
             starts = jnp.minimum(lo + size * jnp.arange(count, dtype=jnp.int32), hi - size)
-            out = jax.lax.map(lambda s: fn(pair_data(jax.lax.dynamic_slice_in_dim(idx, s, size), s)), starts)
+            out = jax.lax.map(lambda s: fn(stored(lambda: pair_data(jax.lax.dynamic_slice_in_dim(idx, s, size), s),
+                                                  s >= 0)), starts)
             overlap = count * size - (hi - lo)  # rows the last tile shares with the one before
             return jax.tree_util.tree_map(
                 lambda a: jnp.concatenate([a[:-1].reshape((-1,) + a.shape[2:]), a[-1, overlap:]]), out)

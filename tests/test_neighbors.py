@@ -170,3 +170,25 @@ def test_a_run_on_the_cells_build_equals_one_on_jax_mds(scene):
     assert float(np.max(np.abs(runs[0].frames.x - runs[1].frames.x))) < 1e-11
     assert float(np.max(np.abs(runs[0].frames.v - runs[1].frames.v))) < 1e-9 * scale
     assert runs[0].neighbor_regrowths == runs[1].neighbor_regrowths
+
+
+@pytest.mark.parametrize("case", ["periodic 2D", "channel 2D", "box 3D"])
+def test_pair_displacement_is_the_minimum_image_of_jax_mds_displacement(case):
+    """`Space.pair_displacement` (d − L·round(d/L) on periodic axes) gives jax-md's
+    displacement on the periodic axes, to float32 rounding, and on the others the plain
+    difference (jax-md's wraps those too, by the padded box: no pair of a list is that far
+    apart, but these random pairs are)."""
+    domain, dx = CASES[case]
+    sp = make_space(domain, 2 * dx, np.float32)
+    x = jnp.asarray(to_box(sp, jnp.asarray(_cloud(domain.lower, domain.upper, dx, seed=3), jnp.float32)))
+    n = x.shape[0]
+    idx = jnp.asarray(np.random.default_rng(4).integers(0, n, (n, 7)), jnp.int32)
+    ours = np.asarray(sp.pair_displacement(x, idx))  # [n, d, k]
+    theirs = np.asarray(jax.vmap(jax.vmap(sp.displacement, (None, 0)), (0, 0))(x, x[idx]))  # [n, k, d]
+    half = 0.5 * np.asarray(sp.box)[None, :, None]
+    periodic = np.asarray(domain.periodic)[None, :, None]
+    np.testing.assert_allclose(np.where(periodic, ours, 0.0), np.where(periodic, np.swapaxes(theirs, 1, 2), 0.0),
+                               rtol=0, atol=2e-7)
+    assert np.all(np.where(periodic, np.abs(ours) <= half * (1 + 1e-6), True))
+    plain = np.asarray(x)[:, :, None] - np.swapaxes(np.asarray(x)[np.asarray(idx)], 1, 2)
+    np.testing.assert_array_equal(np.where(periodic, 0.0, ours), np.where(periodic, 0.0, plain))

@@ -125,7 +125,10 @@ def test_no_slip_ghost_velocity_mirrors_the_fluid():
         p = jnp.zeros(state.n)
         wv = js.walls.wall_values(model, pd.pairs, w, jnp.asarray(state.kind), jnp.asarray(state.rho), p,
                                   jnp.asarray(v), scene.params, ghost_velocity=js.terms.WALLS[model.walls].ghost_velocity)
-        near = ~fluid & (np.asarray(jnp.sum(w, axis=1)) > 0)
+        # Wall particles with a fluid neighbour of positive weight (the lattice puts some fluid
+        # at exactly r = h, where W vanishes: those pairs give a wall particle no ghost value).
+        fluid_neighbour = fluid[np.minimum(np.asarray(pd.pairs.idx), state.n - 1)]
+        near = ~fluid & (np.asarray(jnp.sum(jnp.where(fluid_neighbour, w, 0.0), axis=1)) > 0)
         np.testing.assert_allclose(np.asarray(wv.v_viscous)[near & (np.asarray(state.x)[:, 1] < 0), 0],
                                    sign * 0.3, rtol=1e-10)
         np.testing.assert_allclose(np.asarray(wv.v_viscous)[fluid], v[fluid])
