@@ -70,8 +70,8 @@ class Space:
     def pair_displacement(self, x, idx, x_rows=None):
         """x_a − x_b for every neighbour slot, ``[rows, d, k]``, wrapped on periodic axes.
 
-        ``x_rows`` are the positions of the rows of ``idx`` (``x`` itself when None). The same
-        minimum-image wrap as ``displacement`` (jax-md's ``periodic_displacement``), applied
+        ``x_rows`` are the positions of the rows of ``idx`` (``x`` itself when None). The
+        minimum image on the periodic axes, as ``displacement`` gives it to rounding, applied
         to the whole ``[rows, d, k]`` block at once.
 
         The image is d − L·round(d/L) on the periodic axes (L = 0 on the others): products

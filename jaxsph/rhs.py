@@ -155,8 +155,10 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
             pairs = pair_geometry(sp, x, idx_rows, h, offset)
             f_ab = jnp.where(pairs.mask, kernel.dw_dr_over_r(pairs.r, h), 0.0)
             w_ab = jnp.where(pairs.mask, kernel.w(pairs.r, h), 0.0) if terms.needs_w else None
-            # Materialise the pair geometry once; otherwise XLA:CPU re-derives it inside each
-            # of the density, force and shift reductions that consume it.
+            # A barrier for a backend that keeps it: the pair geometry stored once, not re-derived
+            # in each reduction that consumes it. XLA:CPU drops barriers (its compiled step is
+            # the same without); it stores a whole list's pair data, which has several
+            # consumers, and a tile's through `stored`.
             pairs, f_ab, w_ab = jax.lax.optimization_barrier((pairs, f_ab, w_ab))
             return PairData(pairs, f_ab[:, None, :] * pairs.dx, f_ab, w_ab)
 
