@@ -263,6 +263,22 @@ def _capacity(measured: int, expected: float, multiplier: float, extra: int) -> 
     return max(1, int(measured * multiplier + extra), math.ceil(expected + 2.0 * math.sqrt(max(expected, 0.0)) + extra))
 
 
+def _row_prefix_count(mask, cell_capacity: int):
+    """The running count of ``mask`` ``[B, S·cell_capacity]`` along each row (int32), as
+    ``cumsum(mask, axis=1)`` gives it, in two levels: within each cell's ``cell_capacity``
+    candidates, then over the stencil's S cells, each a product with a triangular matrix of
+    ones (in float32, exact for counts below 2^24). XLA:CPU makes a running sum a window
+    of the row's length at every position, a scalar loop; a matrix product runs in its
+    vectorised library."""
+    rows = mask.shape[0]
+    upper = jnp.triu(jnp.ones((cell_capacity, cell_capacity), jnp.float32))
+    in_cell = jnp.matmul(mask.reshape(rows, -1, cell_capacity).astype(jnp.float32), upper)
+    cells = in_cell.shape[1]
+    strict = jnp.triu(jnp.ones((cells, cells), jnp.float32), k=1)
+    before = jnp.matmul(in_cell[:, :, -1], strict)
+    return (in_cell + before[:, :, None]).reshape(rows, -1).astype(jnp.int32)
+
+
 def build(grid: CellGrid, x, cell_capacity: int, capacity: int, candidates: int = BLOCK_CANDIDATES):
     """The dense list ``[n, capacity]`` of positions ``x`` (in the box frame) and its error
     code (`partition.PartitionErrorCode` bits: a row or a cell overflowed).
@@ -277,7 +293,7 @@ def build(grid: CellGrid, x, cell_capacity: int, capacity: int, candidates: int 
     ci, order, table, max_cell = _sorted_cells(grid, x, cell_capacity)
 
     def pack(r, cand, mask, r2):
-        cs = jnp.cumsum(mask, axis=1, dtype=jnp.int32)
+        cs = _row_prefix_count(mask, cell_capacity)
         slot = jnp.where(mask, cs - 1, capacity)  # a full row's extra pairs fall beyond capacity + 1: dropped
         rows = jnp.arange(r.shape[0])[:, None]
         packed = jnp.full((r.shape[0], capacity + 1), n, jnp.int32).at[rows, slot].set(cand, mode="drop")

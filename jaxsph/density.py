@@ -6,7 +6,7 @@
 - density diffusion (δ-SPH, Molteni & Colagrossi 2009), added to either continuity form:
   D_a = δ h_s c0 · 2 Σ_b (m_b/ρ_b) ψ_ab (x_ab·∇_a W_ab)/(r² + εh²), ψ_ab = ρ_a − ρ_b
 
-All functions take the neighbour `Pairs` (scalars ``[n, k]``, vectors ``[n, d, k]``) and
+All functions take the neighbour `Pairs` (scalars ``[n, k]``, vectors a `neighbors.PairVec`) and
 per-particle arrays (``[n]`` or ``[n, d]``) and return ``[n]`` (``[n, d]`` for gradients). Pairs outside the support or in empty slots are masked.
 """
 
@@ -36,14 +36,14 @@ def density_summation(pairs, m, kernel, h, w=None):
 
 
 def continuity_rate(pairs, grad_w, m, v):
-    """dρ_a/dt = Σ_b m_b (v_a − v_b)·∇_a W_ab; ``grad_w`` is ``[n, d, k]``, zero where masked."""
-    return jnp.sum(gather(m, pairs.idx) * jnp.sum(pair_difference(v, pairs) * grad_w, axis=1), axis=1)
+    """dρ_a/dt = Σ_b m_b (v_a − v_b)·∇_a W_ab; ``grad_w`` is a `PairVec`, zero where masked."""
+    return jnp.sum(gather(m, pairs.idx) * pair_difference(v, pairs).dot(grad_w), axis=1)
 
 
 def continuity_divergence_rate(pairs, grad_w, m, rho, v):
     """dρ_a/dt = −ρ_a Σ_b (m_b/ρ_b) v_b·∇_a W_ab (the seed's first form)."""
     vol_b = gather(m / rho, pairs.idx)
-    return -own(rho, pairs) * jnp.sum(vol_b * jnp.sum(gather_vector(v, pairs.idx) * grad_w, axis=1), axis=1)
+    return -own(rho, pairs) * jnp.sum(vol_b * gather_vector(v, pairs.idx).dot(grad_w), axis=1)
 
 
 def concentration_gradient(pairs, grad_w, m, rho):
@@ -98,7 +98,7 @@ def delta_plus_gradient(pairs, grad_w, w, m, rho, kernel, h, surface: bool = Tru
     """
     vol = m / rho
     vol_b = gather(vol, pairs.idx)
-    spacing = own(vol, pairs) ** (1.0 / pairs.dx.shape[1])
+    spacing = own(vol, pairs) ** (1.0 / pairs.dx.dim)
     w_ref = kernel.w(spacing, h)
     weight = 1.0 + DELTA_PLUS_R * (w / w_ref[:, None]) ** DELTA_PLUS_N
     shift = pair_sum(vol_b * weight, grad_w)
@@ -106,7 +106,9 @@ def delta_plus_gradient(pairs, grad_w, w, m, rho, kernel, h, surface: bool = Tru
         return shift
     # Σ_b V_b (x_b − x_a) ⊗ ∇_a W_ab, with x_b − x_a = −x_ab.
     # λ only selects a branch, so no derivative flows through it.
-    renorm = -jnp.einsum("nik,njk->nij", pairs.dx, vol_b[:, None, :] * grad_w)
+    weighted = grad_w * vol_b
+    renorm = -jnp.stack([jnp.stack([jnp.sum(a * b, axis=1) for b in weighted.parts], axis=-1)
+                         for a in pairs.dx.parts], axis=1)
     lam = jax.lax.stop_gradient(smallest_eigenvalue(0.5 * (renorm + jnp.swapaxes(renorm, 1, 2))))
     grad_c = concentration_gradient(pairs, grad_w, m, rho)
     sq = jnp.sum(grad_c * grad_c, axis=1, keepdims=True)
@@ -137,7 +139,7 @@ def density_diffusion_rate(pairs, f_ab, m, rho, kind, params, c0, gravity=None):
     psi = own(rho, pairs)[:, None] - gather(rho, pairs.idx)
     if gravity is not None:
         g = jnp.asarray(gravity, rho.dtype)
-        psi = psi - params.rho0 / (c0 * c0) * jnp.sum(g[None, :, None] * pairs.dx, axis=1)
+        psi = psi - params.rho0 / (c0 * c0) * pairs.dx.dot(g)
     h = params.h
     r2 = pairs.r**2
     weight = gather(m / rho, pairs.idx) * f_ab * r2 / (r2 + params.eps * h * h)

@@ -1,7 +1,7 @@
 """Accelerations: symmetric pressure gradient, artificial and laminar viscosity, gravity.
 
 Each function takes the neighbour `Pairs` (``[n, k]``), the kernel gradient
-``grad_w`` = ∇_a W_ab ``[n, d, k]`` (zero where masked), per-particle arrays and `Params`, and
+``grad_w`` = ∇_a W_ab (a `neighbors.PairVec`, zero where masked), per-particle arrays and `Params`, and
 returns an acceleration ``[n, d]``. The ``*_pairs`` forms also take a block of rows
 (`neighbors.row_block`): per-particle arrays stay whole, a particle's own values are read
 through `neighbors.own` and the result has the block's rows. h is the kernel's support
@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxsph.neighbors import clamped, gather, own, pair_difference, take
+from jaxsph.neighbors import PairVec, gather, own, pair_difference
 
 __all__ = [
     "gravity_acceleration",
@@ -44,17 +44,17 @@ __all__ = [
 ]
 
 
-def sum_pairs(contribution):
-    """Acceleration ``[n, d]`` from per-pair contributions ``[n, d, k]``.
+def sum_pairs(contribution: PairVec):
+    """Acceleration ``[n, d]`` from per-pair contributions (a `PairVec`).
 
     The right-hand side adds the pair contributions of all its terms and sums once: XLA
     fuses the pair geometry into each reduction, so one sum per term would recompute it.
     """
-    return jnp.sum(contribution, axis=2)
+    return contribution.sum()
 
 
 def pressure_pairs(pairs, grad_w, m, rho, p, push_only=None):
-    """Pair terms ``[n, d, k]`` of the symmetric pressure gradient.
+    """Pair terms (a `PairVec`) of the symmetric pressure gradient.
 
     ``push_only`` (``[n, k]`` bool, optional) marks pairs whose coefficient
     p_a/ρ_a² + p_b/ρ_b² is floored at zero: such a pair repels or does nothing, it never pulls
@@ -64,7 +64,7 @@ def pressure_pairs(pairs, grad_w, m, rho, p, push_only=None):
     coef = own(pr, pairs)[:, None] + gather(pr, pairs.idx)
     if push_only is not None:
         coef = jnp.where(push_only, jnp.maximum(coef, 0.0), coef)
-    return -(gather(m, pairs.idx) * coef)[:, None, :] * grad_w
+    return grad_w * -(gather(m, pairs.idx) * coef)
 
 
 def pressure_acceleration(pairs, grad_w, m, rho, p):
@@ -81,14 +81,18 @@ def transport_shift(pairs, grad_w, m, rho, params):
     """
     inv = 1.0 / (rho * rho)
     coef = gather(m, pairs.idx) * (inv[:, None] + gather(inv, pairs.idx))
-    return -params.p_transport * sum_pairs(coef[:, None, :] * grad_w)
+    return -params.p_transport * sum_pairs(grad_w * coef)
 
 
 def transport_stress_pairs(pairs, grad_w, m, rho, v, v_transport):
-    """Pair terms ``[n, d, k]`` of the transport-velocity extra stress."""
+    """Pair terms (a `PairVec`) of the transport-velocity extra stress."""
     a = v[:, :, None] * (v_transport - v)[:, None, :] / rho[:, None, None]  # A/ρ², [n, d, d]
-    a_ab = a[:, :, :, None] + jnp.moveaxis(take(a, clamped(pairs.idx, a.shape[0])), 1, 3)
-    return gather(m, pairs.idx)[:, None, :] * jnp.sum(a_ab * grad_w[:, None, :, :], axis=2)
+    m_b = gather(m, pairs.idx)
+    d = a.shape[1]
+    # Row i of A_a/ρ_a² + A_b/ρ_b² as a vector per slot, dotted with ∇_a W_ab.
+    rows = [PairVec(own(a[:, i, j], pairs)[:, None] + gather(a[:, i, j], pairs.idx) for j in range(d))
+            for i in range(d)]
+    return PairVec(m_b * row.dot(grad_w) for row in rows)
 
 
 def transport_stress(pairs, grad_w, m, rho, v, v_transport):
@@ -98,17 +102,17 @@ def transport_stress(pairs, grad_w, m, rho, v, v_transport):
 
 def _approach(pairs, v, h, eps):
     """v_ab·x_ab/(r² + εh²) where the pair approaches (v_ab·x_ab < 0), else 0; ``[n, k]``."""
-    vx = jnp.sum(pair_difference(v, pairs) * pairs.dx, axis=1)
+    vx = pair_difference(v, pairs).dot(pairs.dx)
     return jnp.where(pairs.mask & (vx < 0), vx / (pairs.r**2 + eps * h * h), 0.0)
 
 
 def monaghan_pairs(pairs, grad_w, m, rho, c, v, params):
-    """Pair terms ``[n, d, k]`` of the seed's Monaghan α–β viscosity."""
+    """Pair terms (a `PairVec`) of the seed's Monaghan α–β viscosity."""
     h = params.h
     mu = h * _approach(pairs, v, h, params.eps)
     c_ab = 0.5 * (own(c, pairs)[:, None] + gather(c, pairs.idx))
     pi_ab = (-2.0 * params.alpha * c_ab * mu + params.beta * mu * mu) / (own(rho, pairs)[:, None] + gather(rho, pairs.idx))
-    return -(gather(m, pairs.idx) * pi_ab)[:, None, :] * grad_w
+    return grad_w * -(gather(m, pairs.idx) * pi_ab)
 
 
 def monaghan_viscosity(pairs, grad_w, m, rho, c, v, params):
@@ -117,13 +121,13 @@ def monaghan_viscosity(pairs, grad_w, m, rho, c, v, params):
 
 
 def simplified_pairs(pairs, grad_w, m, rho, c, v, params):
-    """Pair terms ``[n, d, k]`` of the seed's simplified artificial viscosity."""
+    """Pair terms (a `PairVec`) of the seed's simplified artificial viscosity."""
     h = params.h
     c_ab = 0.5 * (own(c, pairs)[:, None] + gather(c, pairs.idx))
     pi_ab = -4.0 * params.alpha * h * c_ab / (own(rho, pairs)[:, None] + gather(rho, pairs.idx)) * _approach(
         pairs, v, h, params.eps
     )
-    return -(gather(m, pairs.idx) * pi_ab)[:, None, :] * grad_w
+    return grad_w * -(gather(m, pairs.idx) * pi_ab)
 
 
 def simplified_viscosity(pairs, grad_w, m, rho, c, v, params):
@@ -132,9 +136,9 @@ def simplified_viscosity(pairs, grad_w, m, rho, c, v, params):
 
 
 def laplacian_pairs(pairs, kernel, m, rho, v, params):
-    """Pair terms ``[n, d, k]`` of the seed's Laplacian viscosity."""
+    """Pair terms (a `PairVec`) of the seed's Laplacian viscosity."""
     lap = jnp.where(pairs.mask, kernel.laplacian(pairs.r, params.h), 0.0)
-    return -params.nu * (gather(m / rho, pairs.idx) * lap)[:, None, :] * pair_difference(v, pairs)
+    return pair_difference(v, pairs) * (-params.nu * (gather(m / rho, pairs.idx) * lap))
 
 
 def laplacian_viscosity(pairs, kernel, m, rho, v, params):
@@ -143,12 +147,12 @@ def laplacian_viscosity(pairs, kernel, m, rho, v, params):
 
 
 def morris_pairs(pairs, f_ab, m, rho, v, params):
-    """Pair terms ``[n, d, k]`` of the Morris, Fox & Zhu (1997) viscosity."""
+    """Pair terms (a `PairVec`) of the Morris, Fox & Zhu (1997) viscosity."""
     h = params.h
     inv = 1.0 / rho
     r2 = pairs.r**2
     coef = gather(m, pairs.idx) * (own(inv, pairs)[:, None] + gather(inv, pairs.idx)) * f_ab * r2 / (r2 + params.eps * h * h)
-    return params.nu * coef[:, None, :] * pair_difference(v, pairs)
+    return pair_difference(v, pairs) * (params.nu * coef)
 
 
 def morris_viscosity(pairs, f_ab, m, rho, v, params):

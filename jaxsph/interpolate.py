@@ -74,7 +74,7 @@ def _interpolate(points, x, m, rho, field, h, *, kernel, displacement, shepard, 
 def _pair_terms(displacement, x, idx, kernel, h):
     pairs = pair_geometry(displacement, x, idx, h)
     f = jnp.where(pairs.mask, kernel.dw_dr_over_r(pairs.r, h), 0.0)
-    return pairs, f[:, None, :] * pairs.dx
+    return pairs, pairs.dx * f
 
 
 def gradient(displacement, x, idx, m, rho, field, kernel: Kernel, h):

@@ -31,6 +31,7 @@ __all__ = [
     "BUILDS",
     "NeighborConfig",
     "NeighborFn",
+    "PairVec",
     "Pairs",
     "Space",
     "allocate",
@@ -68,25 +69,28 @@ class Space:
     dtype: str = "float32"
 
     def pair_displacement(self, x, idx, x_rows=None):
-        """x_a − x_b for every neighbour slot, ``[rows, d, k]``, wrapped on periodic axes.
+        """x_a − x_b for every neighbour slot, a `PairVec` ``[rows, k]`` per axis, wrapped on
+        periodic axes.
 
         ``x_rows`` are the positions of the rows of ``idx`` (``x`` itself when None). The
-        minimum image on the periodic axes, as ``displacement`` gives it to rounding, applied
-        to the whole ``[rows, d, k]`` block at once.
+        minimum image on the periodic axes, as ``displacement`` gives it to rounding.
 
-        The image is d − L·round(d/L) on the periodic axes (L = 0 on the others): products
-        and a rounding only, exact where |d| < L/2. (jax-md's ``mod(d + L/2, L) − L/2``
-        rounds d + L/2 first, and XLA:CPU emits a remainder whose divisor it cannot fold,
-        as in the body of a loop over tiles, as a scalar library call per element.)
+        The image is d − L·round(d/L) on a periodic axis: products and a rounding only, exact
+        where |d| < L/2. (jax-md's ``mod(d + L/2, L) − L/2`` rounds d + L/2 first, and
+        XLA:CPU emits a remainder whose divisor it cannot fold, as in the body of a loop over
+        tiles, as a scalar library call per element.) Other axes are left as they are.
         """
-        d = (x if x_rows is None else x_rows)[:, :, None] - gather_vector(x, idx)
+        d = pair_difference_rows(x if x_rows is None else x_rows, x, idx)
         if not self.domain.any_periodic:
             return d
-        periodic = np.asarray(self.domain.periodic)
-        box = np.asarray(self.box)
-        length = jnp.asarray(np.where(periodic, box, 0.0), x.dtype)[None, :, None]
-        inverse = jnp.asarray(np.where(periodic, 1.0 / box, 0.0), x.dtype)[None, :, None]
-        return d - length * jnp.round(d * inverse)
+        parts = []
+        for axis, part in enumerate(d.parts):
+            if self.domain.periodic[axis]:
+                length = jnp.asarray(self.box[axis], x.dtype)
+                inverse = jnp.asarray(1.0 / self.box[axis], x.dtype)
+                part = part - length * jnp.round(part * inverse)
+            parts.append(part)
+        return PairVec(tuple(parts))
 
     def wrap(self, x):
         """Map positions on periodic axes back into [lower, upper); other axes unchanged."""
@@ -219,18 +223,104 @@ def to_box(sp: Space, x):
     return x - np.asarray(sp.origin, x.dtype)[None, :]
 
 
+@jax.tree_util.register_pytree_node_class
+class PairVec:
+    """A vector per neighbour slot: one ``[rows, k]`` array per axis (``parts``).
+
+    Pair vectors (x_ab, ∇_a W_ab, v_ab and the force terms made of them) are kept as d
+    separate component arrays, not as one ``[rows, d, k]`` array: XLA:CPU fuses the
+    per-slot scalar work (gathers, kernel values, coefficients) of component arrays into
+    the sums over the slots once, where an array with a vector axis made it either store
+    that work or do it again for each component (docs/architecture.md, Pair arrays).
+
+    Arithmetic is per component: ``a + b``, ``a - b`` and ``-a`` of two `PairVec` s;
+    ``a * s`` and ``a / s`` with ``s`` a scalar, a ``[rows, k]`` array or a ``[rows, 1]``
+    column; `dot` gives ``[rows, k]``, `sum` the sum over the slots ``[rows, d]``. A
+    component may also be a ``[rows, 1]`` column: a per-particle vector seen from every slot
+    (`of_rows`).
+    """
+
+    __slots__ = ("parts",)
+
+    def __init__(self, parts):
+        self.parts = tuple(parts)
+
+    def tree_flatten(self):
+        return self.parts, None
+
+    @classmethod
+    def tree_unflatten(cls, _, parts):
+        return cls(parts)
+
+    @classmethod
+    def of_rows(cls, a) -> PairVec:
+        """Per-particle vectors ``a`` ``[rows, d]`` as columns ``[rows, 1]`` (the same vector
+        at every slot of a row)."""
+        return cls(a[:, i:i + 1] for i in range(a.shape[1]))
+
+    @classmethod
+    def of_array(cls, a) -> PairVec:
+        """The `PairVec` of an array ``[rows, d, k]``."""
+        return cls(a[:, i, :] for i in range(a.shape[1]))
+
+    @property
+    def dim(self) -> int:
+        return len(self.parts)
+
+    def array(self):
+        """The vectors as one array ``[rows, d, k]``."""
+        return jnp.stack(jnp.broadcast_arrays(*self.parts), axis=1)
+
+    def rows(self, start: int, stop: int) -> PairVec:
+        """Rows ``start`` .. ``stop`` − 1."""
+        return PairVec(p[start:stop] for p in self.parts)
+
+    def __add__(self, other: PairVec) -> PairVec:
+        return PairVec(a + b for a, b in zip(self.parts, other.parts, strict=True))
+
+    def __sub__(self, other: PairVec) -> PairVec:
+        return PairVec(a - b for a, b in zip(self.parts, other.parts, strict=True))
+
+    def __neg__(self) -> PairVec:
+        return PairVec(-a for a in self.parts)
+
+    def __mul__(self, s) -> PairVec:
+        return PairVec(a * s for a in self.parts)
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, s) -> PairVec:
+        return PairVec(a / s for a in self.parts)
+
+    def dot(self, other) -> jax.Array:
+        """Σ_i a_i b_i per slot, ``[rows, k]``; ``other`` is a `PairVec` or a constant vector
+        ``[d]`` (the same at every slot)."""
+        if isinstance(other, PairVec):
+            terms = [a * b for a, b in zip(self.parts, other.parts, strict=True)]
+        else:
+            terms = [a * other[i] for i, a in enumerate(self.parts)]
+        out = terms[0]
+        for t in terms[1:]:
+            out = out + t
+        return out
+
+    def sum(self) -> jax.Array:
+        """Σ_b over the slots of each row, ``[rows, d]``."""
+        return jnp.stack([jnp.sum(a, axis=1) for a in self.parts], axis=-1)
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Pairs:
     """Geometry of the neighbour pairs of every particle.
 
-    Pair arrays put the neighbour slot last: scalars are ``[n, k]`` and vectors ``[n, d, k]``,
-    so that sums over neighbours run along the contiguous axis (on XLA:CPU several times
-    faster than summing ``[n, k, d]`` over its middle axis).
+    Pair arrays put the neighbour slot last: scalars are ``[n, k]`` and vectors a `PairVec`
+    of d arrays ``[n, k]``, so that sums over neighbours run along the contiguous axis (on
+    XLA:CPU several times faster than summing ``[n, k, d]`` over its middle axis).
 
     Attributes:
       idx: neighbour index b of each slot ``[n, k]`` (n for an empty slot).
-      dx: x_ab = x_a − x_b ``[n, d, k]``, wrapped on periodic axes.
+      dx: x_ab = x_a − x_b, a `PairVec` (``[n, k]`` per axis), wrapped on periodic axes.
       r: |x_ab| ``[n, k]`` (h for empty slots, so that nothing divides by zero).
       mask: the slot holds a real neighbour with r < h ``[n, k]``.
       start: static index of the particle of the first row (0 for the full list; a block of
@@ -241,7 +331,7 @@ class Pairs:
     """
 
     idx: jax.Array
-    dx: jax.Array
+    dx: PairVec
     r: jax.Array
     mask: jax.Array
     start: int = dataclasses.field(default=0, metadata=dict(static=True))
@@ -250,7 +340,7 @@ class Pairs:
 
 def row_block(pairs: Pairs, start: int, stop: int) -> Pairs:
     """The pairs of the particles ``start`` .. ``stop`` − 1 (their rows of ``pairs``)."""
-    return Pairs(idx=pairs.idx[start:stop], dx=pairs.dx[start:stop], r=pairs.r[start:stop],
+    return Pairs(idx=pairs.idx[start:stop], dx=pairs.dx.rows(start, stop), r=pairs.r[start:stop],
                  mask=pairs.mask[start:stop], start=pairs.start + start, offset=pairs.offset)
 
 
@@ -264,9 +354,16 @@ def own(a, pairs: Pairs):
     return jax.lax.slice_in_dim(a, pairs.start, pairs.start + rows)
 
 
-def pair_difference(a, pairs: Pairs):
-    """a_a − a_b for per-particle vectors ``a`` ``[n, d]`` over ``pairs``, as ``[rows, d, k]``."""
-    return own(a, pairs)[:, :, None] - gather_vector(a, pairs.idx)
+def pair_difference_rows(a_rows, a, idx) -> PairVec:
+    """a_a − a_b with ``a_rows`` ``[rows, d]`` the rows' own vectors and ``a`` ``[n, d]``
+    gathered at ``idx`` ``[rows, k]``."""
+    i = clamped(idx, a.shape[0])
+    return PairVec(a_rows[:, c:c + 1] - take(a[:, c], i) for c in range(a.shape[1]))
+
+
+def pair_difference(a, pairs: Pairs) -> PairVec:
+    """a_a − a_b for per-particle vectors ``a`` ``[n, d]`` over ``pairs``."""
+    return pair_difference_rows(own(a, pairs), a, pairs.idx)
 
 
 def gather(a, idx):
@@ -274,18 +371,15 @@ def gather(a, idx):
     return take(a, clamped(idx, a.shape[0]))
 
 
-def gather_vector(a, idx):
-    """Per-particle vectors ``a`` ``[n, d]`` at the neighbour slots, as ``[n, d, k]``.
-
-    Gathered one component at a time (``a.T[:, idx]``, through `take`) rather than as whole
-    rows with the component axis moved after (docs/architecture.md, Gathers).
-    """
-    return jnp.transpose(jnp.asarray(a).T.at[:, clamped(idx, a.shape[0])].get(mode="promise_in_bounds"), (1, 0, 2))
+def gather_vector(a, idx) -> PairVec:
+    """Per-particle vectors ``a`` ``[n, d]`` at the neighbour slots, one component at a time."""
+    i = clamped(idx, a.shape[0])
+    return PairVec(take(a[:, c], i) for c in range(a.shape[1]))
 
 
-def pair_sum(coef, vec):
-    """Σ_b coef_ab vec_ab for coef ``[n, k]`` and vec ``[n, d, k]``; returns ``[n, d]``."""
-    return jnp.sum(coef[:, None, :] * vec, axis=2)
+def pair_sum(coef, vec: PairVec):
+    """Σ_b coef_ab vec_ab for coef ``[n, k]`` and a `PairVec` ``vec``; returns ``[n, d]``."""
+    return (vec * coef).sum()
 
 
 def pair_geometry(displacement, x, idx, h, offset=None) -> Pairs:
@@ -304,8 +398,9 @@ def pair_geometry(displacement, x, idx, h, offset=None) -> Pairs:
         dx = displacement.pair_displacement(x, idx, x_rows)
     else:
         xb = take(x, clamped(idx, n))
-        dx = jnp.swapaxes(jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(x if x_rows is None else x_rows, xb), 1, 2)
-    r2 = jnp.sum(dx * dx, axis=1)
+        d = jax.vmap(jax.vmap(displacement, (None, 0)), (0, 0))(x if x_rows is None else x_rows, xb)
+        dx = PairVec(d[..., c] for c in range(d.shape[-1]))
+    r2 = dx.dot(dx)
     h2 = h * h
     r2 = jnp.where(in_list, r2, h2)
     r = jnp.sqrt(jnp.where(r2 > 0, r2, h2))

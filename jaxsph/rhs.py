@@ -111,7 +111,7 @@ def tile_rows(n: int, k: int, dim: int, itemsize: int, terms) -> int | None:
     at least `MIN_TILES` tiles of `TILE_SLOTS` slots, whose whole pair data would take
     `TILE_ABOVE_BYTES` [dim] or more, tile by tile (`lax.map`): each tile's pair geometry and
     kernel values are made, used and dropped, and made again in the next pass, instead of
-    arrays ``[n, k]`` and ``[n, d, k]`` of the whole list held through the step. The values
+    arrays ``[n, k]`` (d of them per vector) of the whole list held through the step. The values
     are those of the whole evaluation; tiles trade time for memory.
     """
     rows = max(64, TILE_SLOTS // max(k, 1))
@@ -162,7 +162,7 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
             # the same without); it stores a whole list's pair data, which has several
             # consumers, and a tile's through `stored`.
             pairs, f_ab, w_ab = jax.lax.optimization_barrier((pairs, f_ab, w_ab))
-            return PairData(pairs, f_ab[:, None, :] * pairs.dx, f_ab, w_ab)
+            return PairData(pairs, pairs.dx * f_ab, f_ab, w_ab)
 
         everyone = pair_data(idx) if tile is None else None
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxsph.kinds import FLUID
-from jaxsph.neighbors import gather, gather_vector
+from jaxsph.neighbors import PairVec, gather, gather_vector
 
 __all__ = [
     "NORMAL_THRESHOLD",
@@ -47,8 +47,8 @@ def _fluid_volumes(pairs, m, rho, kind):
 
 
 def colour_normal_pairs(pairs, grad_w, m, rho, kind):
-    """Pair terms ``[n, d, k]`` of the normal n = ∇c over fluid neighbours."""
-    return _fluid_volumes(pairs, m, rho, kind)[:, None, :] * grad_w
+    """Pair terms (a `PairVec`) of the normal n = ∇c over fluid neighbours."""
+    return grad_w * _fluid_volumes(pairs, m, rho, kind)
 
 
 def colour_laplacian_pairs(pairs, lap_w, m, rho, kind):
@@ -66,10 +66,10 @@ def csf_acceleration(normal, laplacian_c, rho, kind, params):
 
 
 def cohesion_pairs(pairs, w, m, kind, params):
-    """Pair terms ``[n, d, k]`` of −(κ/m_a) Σ_b m_b W_ab x_ab over fluid neighbours."""
+    """Pair terms (a `PairVec`) of −(κ/m_a) Σ_b m_b W_ab x_ab over fluid neighbours."""
     m_b = jnp.where(gather(kind == FLUID, pairs.idx), gather(m, pairs.idx), 0.0)
     coef = -params.sigma * m_b * w / jnp.where(m > 0, m, 1.0)[:, None]
-    return coef[:, None, :] * pairs.dx
+    return pairs.dx * coef
 
 
 def capillary_dt(rho, params):
@@ -103,10 +103,11 @@ def curvature(pairs, grad_w, normal, m, rho, kind, params):
     n_hat = jnp.where(valid[:, None], normal / jnp.sqrt(jnp.where(valid, norm2, 1.0))[:, None], 0.0)
     vol_b = jnp.where(gather(valid, pairs.idx), _fluid_volumes(pairs, m, rho, kind), 0.0)
     n_b = gather_vector(n_hat, pairs.idx)
-    tangential_grad = grad_w - n_hat[:, :, None] * jnp.sum(n_hat[:, :, None] * grad_w, axis=1)[:, None, :]
-    div = jnp.sum(vol_b * jnp.sum((n_b - n_hat[:, :, None]) * tangential_grad, axis=1), axis=1)
+    n_a = PairVec.of_rows(n_hat)
+    tangential_grad = grad_w - n_a * n_a.dot(grad_w)
+    div = jnp.sum(vol_b * (n_b - n_a).dot(tangential_grad), axis=1)
     # (P x)·(P ∇W) = x·P∇W since P is a symmetric projection.
-    weight = -jnp.sum(vol_b * jnp.sum(pairs.dx * tangential_grad, axis=1), axis=1) / (dim - 1)
+    weight = -jnp.sum(vol_b * pairs.dx.dot(tangential_grad), axis=1) / (dim - 1)
     ok = valid & (weight > 0)
     return jnp.where(ok, -div / jnp.where(ok, weight, 1.0), 0.0)
 

@@ -10,12 +10,12 @@ the time-step rule takes each entry's own limit (`jaxsph.timestep`).
 Every term reads one `Context`: the pair data of all rows (`Context.all`), the pair data of
 the rows whose density rate and forces are evaluated (`Context.block`: all rows, or the
 fluid block of a scene when every term of its model takes a block), and the per-particle
-arrays of every row. Pair terms return contributions ``[rows, d, k]`` that the right-hand
+arrays of every row. Pair terms return contributions (a `neighbors.PairVec`) that the right-hand
 side adds and sums once over the neighbour slots (`forces.sum_pairs`).
 
 Adding a viscosity form is one function and one entry::
 
-    def my_pairs(ctx):                      # -> [rows, d, k], rows of ctx.block
+    def my_pairs(ctx):                      # -> a PairVec, rows of ctx.block
         b = ctx.block
         return ... (uses b.pairs, b.grad_w, ctx.m, ctx.rho, ctx.v_viscous, ctx.params)
 
@@ -39,7 +39,7 @@ from jaxsph import density as density_lib
 from jaxsph import eos as eos_lib
 from jaxsph import forces, surface_tension, walls
 from jaxsph.errors import ConfigError
-from jaxsph.neighbors import Pairs, row_block
+from jaxsph.neighbors import PairVec, Pairs, row_block
 
 __all__ = [
     "DENSITY",
@@ -65,21 +65,21 @@ class PairData:
     """Pair geometry and kernel values of a set of rows.
 
     Attributes:
-      pairs: the `Pairs` (``[rows, k]``, vectors ``[rows, d, k]``).
-      grad_w: ∇_a W_ab ``[rows, d, k]`` (zero where masked).
+      pairs: the `Pairs` (``[rows, k]``, vectors a `neighbors.PairVec`).
+      grad_w: ∇_a W_ab, a `neighbors.PairVec` (zero where masked).
       f_ab: (dW/dr)/r ``[rows, k]`` (zero where masked).
       w: W_ab ``[rows, k]``, or None when no term of the model asked for it.
     """
 
     pairs: Pairs
-    grad_w: jax.Array
+    grad_w: PairVec
     f_ab: jax.Array
     w: jax.Array | None
 
     def rows(self, start: int, stop: int) -> PairData:
         """The data of rows ``start`` .. ``stop`` − 1."""
         w = None if self.w is None else self.w[start:stop]
-        return PairData(row_block(self.pairs, start, stop), self.grad_w[start:stop], self.f_ab[start:stop], w)
+        return PairData(row_block(self.pairs, start, stop), self.grad_w.rows(start, stop), self.f_ab[start:stop], w)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,7 +150,7 @@ class DensityMethod:
 
 @dataclasses.dataclass(frozen=True)
 class Viscosity:
-    """A viscosity form: ``pairs(ctx) -> [rows, d, k]`` of the evaluated rows.
+    """A viscosity form: ``pairs(ctx) -> PairVec`` of the evaluated rows.
 
     ``physical``: the form models a kinematic viscosity ``Params.nu``, so the viscous
     time-step limit dt <= cfl_viscous·h²/ν applies (artificial viscosities scale with c
@@ -172,7 +172,7 @@ class Viscosity:
 
 @dataclasses.dataclass(frozen=True)
 class SurfaceTension:
-    """Surface tension as pair terms ``pairs(ctx) -> [n, d, k]`` and/or a per-particle
+    """Surface tension as pair terms ``pairs(ctx) -> PairVec`` and/or a per-particle
     ``acceleration(ctx) -> [n, d]``; ``dt_limit(params, rho)`` its own step limit (or None)."""
 
     pairs: Callable | None = None
@@ -204,7 +204,7 @@ class WallCondition:
 class Shifting:
     """A drift correction: ``shift(ctx) -> [n, d]`` carried to the next step,
     ``drift(v_half, shift, params, dt) -> v_move`` the velocity the particles then move with,
-    and the optional extra stress ``stress_pairs(ctx) -> [n, d, k]`` of moving with it."""
+    and the optional extra stress ``stress_pairs(ctx) -> PairVec`` of moving with it."""
 
     shift: Callable
     drift: Callable

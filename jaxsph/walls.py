@@ -90,7 +90,7 @@ def wall_rows(model, pairs, w, kind, rho, p, v, params, ghost_velocity) -> WallV
     p_sum = jnp.sum(w_f * gather(p, pairs.idx), axis=1)
     if model.gravity:
         g = jnp.asarray(params.gravity, rho.dtype)
-        rho_r = jnp.sum((w_f * gather(rho, pairs.idx))[:, None, :] * pairs.dx, axis=2)
+        rho_r = (pairs.dx * (w_f * gather(rho, pairs.idx))).sum()
         p_sum = p_sum + rho_r @ g
     p_w = p_sum * inv
     if not model.wall_suction:
@@ -99,7 +99,7 @@ def wall_rows(model, pairs, w, kind, rho, p, v, params, ghost_velocity) -> WallV
     # (below it the inverse Tait law has no real value).
     p_floor = eos_lib.pressure(model.eos, params.rho_min_ratio * params.rho0, params)
     rho_w = eos_lib.density_from_pressure(model.eos, jnp.maximum(p_w, p_floor), params)
-    v_f = jnp.sum(w_f[:, None, :] * gather_vector(v, pairs.idx), axis=2) * inv[:, None]
+    v_f = (gather_vector(v, pairs.idx) * w_f).sum() * inv[:, None]
     v_ghost = ghost_velocity(v_rows, v_f)
     v_ghost = jnp.where(has_fluid[:, None], v_ghost, v_rows)
     return WallValues(

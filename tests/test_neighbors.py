@@ -212,7 +212,7 @@ def test_pair_displacement_is_the_minimum_image_of_jax_mds_displacement(case):
     x = jnp.asarray(to_box(sp, jnp.asarray(_cloud(domain.lower, domain.upper, dx, seed=3), jnp.float32)))
     n = x.shape[0]
     idx = jnp.asarray(np.random.default_rng(4).integers(0, n, (n, 7)), jnp.int32)
-    ours = np.asarray(sp.pair_displacement(x, idx))  # [n, d, k]
+    ours = np.asarray(sp.pair_displacement(x, idx).array())  # [n, d, k]
     theirs = np.asarray(jax.vmap(jax.vmap(sp.displacement, (None, 0)), (0, 0))(x, x[idx]))  # [n, k, d]
     half = 0.5 * np.asarray(sp.box)[None, :, None]
     periodic = np.asarray(domain.periodic)[None, :, None]

@@ -48,7 +48,7 @@ def test_continuity_forms_vanish_for_uniform_motion_and_match_divergence():
     m = jnp.full(n, dx * dx)
     rho = jnp.ones(n)
     pairs = pair_geometry(sp.displacement, x, idx, h)
-    grad_w = jnp.where(pairs.mask, k.dw_dr_over_r(pairs.r, h), 0.0)[:, None, :] * pairs.dx
+    grad_w = pairs.dx * jnp.where(pairs.mask, k.dw_dr_over_r(pairs.r, h), 0.0)
     uniform = jnp.tile(jnp.asarray([[0.3, -0.7]]), (n, 1))
     assert float(jnp.max(jnp.abs(js.density.continuity_rate(pairs, grad_w, m, uniform)))) < 1e-12
     # v = (sin 2πx, 0): dρ/dt = −ρ ∇·v = −2π cos 2πx.
@@ -139,7 +139,7 @@ def test_artificial_viscosity_acts_only_on_approaching_pairs():
     x = jnp.asarray([[0.0], [0.3]])
     idx = jnp.asarray([[1], [0]])
     pairs = pair_geometry(lambda a, b: a - b, x, idx, 1.0)
-    grad_w = jnp.where(pairs.mask, k.dw_dr_over_r(pairs.r, 1.0), 0.0)[:, None, :] * pairs.dx
+    grad_w = pairs.dx * jnp.where(pairs.mask, k.dw_dr_over_r(pairs.r, 1.0), 0.0)
     m = jnp.ones(2)
     rho = jnp.ones(2)
     c = jnp.full(2, 10.0)

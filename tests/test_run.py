@@ -161,6 +161,9 @@ def test_second_simulate_with_new_params_does_not_recompile(tgv_small):
 
 
 def test_model_without_viscosity_compiles_to_fewer_operations(tgv_small):
+    """The traced right-hand side of a model without viscosity has fewer operations and
+    flops (XLA's count of the program before its optimisation: after it, fusion may compute
+    a shared value once or once per consumer, which moves the count either way)."""
     def flops(model):
         sc = tgv_small.replace(model=model)
         sim = js.make_simulation(sc, NEIGHBORS)
@@ -168,7 +171,7 @@ def test_model_without_viscosity_compiles_to_fewer_operations(tgv_small):
         nbrs = sim.allocate(state.x)
         rhs = jax.jit(lambda x: sim.rhs(x, state.v, state.rho, state.m, state.kind, nbrs.idx, params).acc)
         lowered = rhs.lower(jnp.asarray(state.x))
-        cost = lowered.compile().cost_analysis()
+        cost = lowered.cost_analysis()
         cost = cost[0] if isinstance(cost, (list, tuple)) else cost
         return cost["flops"], len(lowered.as_text().splitlines())
 

@@ -89,7 +89,7 @@ def _block_gradient(x, dx=0.1, h_over_dx=3.0, surface=True):
     w = jnp.where(pairs.mask, kernel.w(pairs.r, h), 0.0)
     m = jnp.full(n, 1000.0 * dx * dx)
     rho = jnp.full(n, 1000.0)
-    grad = density_lib.delta_plus_gradient(pairs, f[:, None, :] * pairs.dx, w, m, rho, kernel, h, surface)
+    grad = density_lib.delta_plus_gradient(pairs, pairs.dx * f, w, m, rho, kernel, h, surface)
     return np.asarray(grad)
 
 
@@ -134,8 +134,8 @@ def test_walls_that_cannot_pull_floor_the_fluid_wall_pressure_pairs():
                  & (kind == js.FLUID)[:, None] & (np.asarray(pd.f_ab) != 0))
     assert wall_pair.sum() > 50
     for push_only, pulls in ((None, True), (jnp.asarray(wall_pair), False)):
-        terms = np.asarray(js.forces.pressure_pairs(pairs, pd.grad_w, m, rho, p, push_only))
-        outward = np.sum(terms * np.asarray(pairs.dx), axis=1)[wall_pair]  # along x_a − x_wall
+        terms = js.forces.pressure_pairs(pairs, pd.grad_w, m, rho, p, push_only)
+        outward = np.asarray(terms.dot(pairs.dx))[wall_pair]  # along x_a − x_wall
         if pulls:
             assert np.all(outward < 0)
         else:

@@ -19,7 +19,7 @@ def _damping(ctx):
     b = ctx.block
     weight = js.neighbors.gather(ctx.m / ctx.rho, b.pairs.idx) * b.w
     v_ab = js.neighbors.pair_difference(ctx.v_viscous, b.pairs)
-    return -(ctx.params.nu / ctx.params.h**2) * weight[:, None, :] * v_ab
+    return v_ab * (-(ctx.params.nu / ctx.params.h**2) * weight)
 
 
 def test_a_viscosity_registered_outside_the_library_runs_through_simulate(monkeypatch, tgv_small):

@@ -316,7 +316,7 @@ class Simulation:
         pairs = pair_geometry(self.space, x, nbrs.idx, self.h)
         f_ab = jnp.where(pairs.mask, kernel.dw_dr_over_r(pairs.r, self.h), 0.0)
         w = jnp.where(pairs.mask, kernel.w(pairs.r, self.h), 0.0)
-        return PairData(pairs, f_ab[:, None, :] * pairs.dx, f_ab, w)
+        return PairData(pairs, pairs.dx * f_ab, f_ab, w)
 
     def allocate(self, x, extra_capacity: int = 0):
         """A neighbour list for positions ``x`` (host side)."""
