@@ -115,17 +115,20 @@ def bench_tgv(nx, dtype, n_steps, repeats=3):
     """2D Taylor–Green with the seed physics at nx² particles: particle-steps/s of warm runs of
     ``n_steps`` steps (the median of ``repeats``), the fixed cost of a call (twice the median
     run of ``n_steps``/2 steps less that of ``n_steps``, runs of both lengths taken in turn),
-    the neighbour-list regrowths of a run, the compile time of the first run and the
-    neighbour list's share of the step."""
+    the rate of the steps alone (the steps the long run takes beyond the short one, over the
+    difference of their median times: the call's fixed cost cancels, as in the numba step's
+    own rate), the neighbour-list regrowths of a run, the compile time of the first run and
+    the neighbour list's share of the step."""
     scene, dt = _seed_taylor_green(nx, dtype)
-    compile_time, short, long, _, run = _warm_runs(scene, dt, n_steps // 2, n_steps, repeats)
+    compile_time, short, long, short_taken, run = _warm_runs(scene, dt, n_steps // 2, n_steps, repeats)
     t_long = float(np.median(long))
     n = scene.state.n
     rate = run.steps * n / t_long
+    steps_alone = (run.steps - short_taken) * n / (t_long - float(np.median(short)))
     share = _neighbor_update_time(scene, n_steps) / (t_long / run.steps)
     return dict(
         scene="taylor_green_2d", nx=nx, dtype=np.dtype(dtype).name, particles=n, steps=run.steps,
-        particle_steps_per_s=rate, ns_per_particle_step=1e9 / rate,
+        particle_steps_per_s=rate, ns_per_particle_step=1e9 / rate, step_particle_steps_per_s=steps_alone,
         call_overhead_s=max(0.0, 2 * float(np.median(short)) - t_long), compile_time_s=compile_time,
         neighbor_share=share, neighbor_regrowths=run.neighbor_regrowths,
     )
@@ -276,16 +279,19 @@ def table(data) -> str:
     Taylor–Green loop and of sweeps, and the dam breaks' wall time and memory (each table
     one run of its part)."""
     info = data["info"]
-    rows = ["| case | particles | M particle-steps/s | ns per particle-step | numba step, M/s | jaxsph / numba "
+    rows = ["| case | particles | M particle-steps/s (warm runs) | ns per particle-step | steps alone, M/s "
+            "| numba step, M/s | jaxsph / numba (warm runs) | jaxsph / numba (steps alone) "
             "| list regrowths in a run | fixed cost of a call | compiling |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in data.get("taylor_green", []):
-        numba = ("– | –" if "ratio_to_numba" not in r else
-                 f"{r['numba_particle_steps_per_s'] / 1e6:.2f} | {r['ratio_to_numba']:.2f}")
+        alone = f"{r['step_particle_steps_per_s'] / 1e6:.2f}" if "step_particle_steps_per_s" in r else "–"
+        numba = ("– | – | –" if "ratio_to_numba" not in r else
+                 f"{r['numba_particle_steps_per_s'] / 1e6:.2f} | {r['ratio_to_numba']:.2f} | "
+                 + (f"{r['step_ratio_to_numba']:.2f}" if "step_ratio_to_numba" in r else "–"))
         overhead = f"{r['call_overhead_s']:.2f} s" if "call_overhead_s" in r else "–"
         rows.append(f"| Taylor–Green 2D, seed physics, nx = {r['nx']}, {r['dtype']}, {r['steps']} steps | "
                     f"{r['particles']:,} | {r['particle_steps_per_s'] / 1e6:.2f} | {r['ns_per_particle_step']:.0f} | "
-                    f"{numba} | {r.get('neighbor_regrowths', '–')} | {overhead} | "
+                    f"{alone} | {numba} | {r.get('neighbor_regrowths', '–')} | {overhead} | "
                     f"{r['compile_time_s']:.1f} s |")
     sweeps = ["| case | particles | M member-particle-steps/s | solo runs of the same members | compiling |",
               "| --- | --- | --- | --- | --- |"]
@@ -326,7 +332,9 @@ def table(data) -> str:
     return (f"On {machine}; each table is one run of its part of `python experiments/benchmark.py` "
             "(stored in `experiments/results/benchmark.json`). 2D Taylor–Green (`--only taylor_green`): warm "
             "runs (the median of three; the fixed cost of a call, from runs of half the steps, is "
-            "included in the rate and given apart), and the hand-written numba step of the same physics (`limit_numba.py`) run right after each size:\n\n"
+            "included in the rate and given apart; the steps alone are the long runs' steps beyond the "
+            "short runs' over the difference of their times, so that the fixed cost cancels as it does in "
+            "the numba step's own rate), and the hand-written numba step of the same physics (`limit_numba.py`) run right after each size:\n\n"
             + "\n".join(rows)
             + "\n\nSweeps (`--only sweep`): warm runs of the compiled loop, compilation apart:\n\n"
             + "\n".join(sweeps)
@@ -395,14 +403,17 @@ def main(argv=None):
                 row = bench_tgv(nx, dtype, steps)
                 print(f"TGV nx={nx:4d} {row['dtype']}: {row['particles']:7d} particles, "
                       f"{row['particle_steps_per_s'] / 1e6:6.2f} M particle-steps/s, "
-                      f"{row['ns_per_particle_step']:7.1f} ns/particle-step, compile {row['compile_time_s']:.1f} s, "
+                      f"{row['ns_per_particle_step']:7.1f} ns/particle-step, steps alone "
+                      f"{row['step_particle_steps_per_s'] / 1e6:.2f} M/s, compile {row['compile_time_s']:.1f} s, "
                       f"neighbour list {100 * row['neighbor_share']:.0f} % of the step", flush=True)
                 if args.numba_python and dtype == np.float32 and nx >= 100:
                     # Right after jaxsph's run of the same size: this machine drifts within the hour.
                     row["numba_particle_steps_per_s"] = numba_reference(args.numba_python, args.numba_script, nx)
                     row["ratio_to_numba"] = row["particle_steps_per_s"] / row["numba_particle_steps_per_s"]
+                    row["step_ratio_to_numba"] = row["step_particle_steps_per_s"] / row["numba_particle_steps_per_s"]
                     print(f"  numba step nx={nx}: {row['numba_particle_steps_per_s'] / 1e6:.2f} M particle-steps/s, "
-                          f"jaxsph / numba = {row['ratio_to_numba']:.2f}", flush=True)
+                          f"jaxsph / numba = {row['ratio_to_numba']:.2f} (warm runs), "
+                          f"{row['step_ratio_to_numba']:.2f} (steps alone)", flush=True)
                 rows.append(row)
         store("taylor_green", rows)
     if "taylor_green_3d" in parts:
