@@ -258,11 +258,6 @@ class PairVec:
         at every slot of a row)."""
         return cls(a[:, i:i + 1] for i in range(a.shape[1]))
 
-    @classmethod
-    def of_array(cls, a) -> PairVec:
-        """The `PairVec` of an array ``[rows, d, k]``."""
-        return cls(a[:, i, :] for i in range(a.shape[1]))
-
     @property
     def dim(self) -> int:
         return len(self.parts)
