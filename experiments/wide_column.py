@@ -6,7 +6,7 @@
 The column of height H and width 2H in a tank 5.366 H long and 3 H high (the geometry of
 Lobovský et al. 2014; the runup of the far wall needs the height) falls with the default
 `dam_break` model, to τ = t·sqrt(g/H) = 8: through the impact on the far wall, the runup and
-the plunging wave that falls back. For each resolution the run's status, whether every fluid
+the plunging wave that falls back, with a frame every 0.0025 τ. For each resolution the run's status, whether every fluid
 particle stayed in the tank at every frame, the closest approach of a fluid particle to the
 far wall's face, and the far-wall pressure at 0.1 H … 0.5 H (Shepard-interpolated from the
 fluid at the wall face, `meta["pressure_probes"]`), with the time and height of the first
@@ -22,6 +22,7 @@ import argparse
 import csv
 import os
 
+import jax
 import numpy as np
 
 import jaxsph as js
@@ -30,7 +31,7 @@ from jaxsph.kernels import get_kernel
 
 RESULTS = os.path.join(os.path.dirname(__file__), "results")
 TAU_END = 8.0
-FRAMES = 321  # every 0.025 τ
+FRAMES = 3201  # every 0.0025 τ: an impact pulse lasts about 0.03 τ
 PEAK_WINDOW = 0.5
 HEIGHTS = (0.1, 0.2, 0.3, 0.4, 0.5)
 
@@ -50,8 +51,8 @@ def run(n, frames=FRAMES):
     kernel = get_kernel(sc.model.kernel, sc.model.dim)
     probes = sc.meta["pressure_probes"]
     m, h = np.asarray(sc.state.m), float(sc.params.h)
-    p = np.stack([np.asarray(js.probes.wall_pressure(probes, x, m, rho, pk, res.kind, kernel, h))
-                  for x, rho, pk in zip(res.frames.x, res.frames.rho, res.frames.p)])
+    at_probes = jax.jit(lambda x, rho, pk: js.probes.wall_pressure(probes, x, m, rho, pk, res.kind, kernel, h))
+    p = np.stack([np.asarray(at_probes(x, rho, pk)) for x, rho, pk in zip(res.frames.x, res.frames.rho, res.frames.p)])
     return res, np.asarray(res.frames.t) / ts, p / (float(sc.params.rho0) * g * sc.meta["column_height"])
 
 

@@ -548,10 +548,9 @@ def _packaged_wide_column(wide, resolution):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the first impact peak at 0.1 H comes at τ = 2.925 at H/40 and 3.000 at H/80")
 def test_wide_column_first_impact_peak_at_the_same_time_at_h40_and_h80(wide_column_h40):
-    """The first impact peak at 0.1 H (`experiments/wide_column.py`'s `first_peak`) at H/40
-    within 0.05 of its τ in the packaged H/80 run."""
+    """The first impact peak at 0.1 H (`experiments/wide_column.py`'s `first_peak`, frames
+    every 0.0025 τ) at H/40 within 0.05 of its τ in the packaged H/80 run."""
     wide, res, tau, p = wide_column_h40
     fine_tau, fine_p = _packaged_wide_column(wide, "H/80")
     assert fine_tau[-1] == pytest.approx(8.0)
