@@ -225,9 +225,10 @@ def _peak_rss() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
-def bench_dam_break_2d(n_per_a=50, T_end=3.0, cfl=None, skin=None):
-    """The 2D dam break at dx = a/n to T = T_end (float32, default model): wall time with and
-    without compilation, particle-steps/s, steps per simulated second, peak memory.
+def bench_dam_break_2d(n_per_a=50, T_end=3.0, cfl=None, skin=None, t_end_s=None):
+    """The 2D dam break at dx = a/n to T = T_end (float32, default model; or to ``t_end_s``
+    seconds): wall time with and without compilation, particle-steps/s, steps per simulated
+    second, peak memory.
 
     ``cfl`` and ``skin`` replace `Params.cfl` and the neighbour skin (None: the defaults)."""
 
@@ -235,6 +236,8 @@ def bench_dam_break_2d(n_per_a=50, T_end=3.0, cfl=None, skin=None):
     if cfl is not None:
         scene = scene.replace(params=scene.params.replace(cfl=cfl))
     neighbors = js.NeighborConfig() if skin is None else js.NeighborConfig(skin=skin)
+    if t_end_s is not None:
+        T_end = t_end_s / scene.meta["time_scale"]
     t_end = T_end * scene.meta["time_scale"]
     res = js.simulate(scene, t_end=t_end, n_frames=31, neighbors=neighbors)
     n = scene.state.n
@@ -244,7 +247,11 @@ def bench_dam_break_2d(n_per_a=50, T_end=3.0, cfl=None, skin=None):
         T_end=T_end, t_end_s=t_end, steps=res.steps, wall_time_s=res.wall_time, compile_time_s=res.compile_time,
         run_time_s=res.wall_time - res.compile_time, steps_per_simulated_s=res.steps / t_end,
         particle_steps_per_s=res.steps * n / (res.wall_time - res.compile_time), status=res.status.message,
-        peak_rss_bytes=_peak_rss(),
+        peak_rss_bytes=_peak_rss(), dt_min=res.dt_min, dt_max=res.dt_max,
+        stiffness=float(scene.params.rho0) * scene.meta["c0"] ** 2 / 7.0,
+        front=float(np.asarray(js.probes.front_position(res.frames.x[-1], res.kind))),
+        inside=bool(np.all((res.frames.x[:, res.kind == js.FLUID] >= np.asarray(scene.domain.lower))
+                           & (res.frames.x[:, res.kind == js.FLUID] <= np.asarray(scene.domain.upper)))),
     )
 
 
@@ -301,7 +308,28 @@ def bench_startup(repeats=3):
     return dict(scene="taylor_green_2d", nx=50, repeats=repeats, **row)
 
 
-PARTS = ("taylor_green", "taylor_green_3d", "sweep", "memory", "dam_break", "startup")
+SPLASH_SCRIPT = os.path.join(os.path.dirname(__file__), "splishsplash_dam_break.py")
+
+
+def splishsplash_run(python, n_per_a, t_end_s, stiffness, dt, dt_max=5e-4, threads=2):
+    """One run of SPlisHSPlasH's WCSPH on the same dam break (``splishsplash_dam_break.py`` in the
+    interpreter ``python``, which has pysplishsplash) on ``threads`` OpenMP threads, with the
+    wheel's own GL libraries preloaded (the system's libGLX crashes its import)."""
+    import glob
+    import subprocess
+
+    platlib = subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['platlib'])"],
+                             capture_output=True, text=True, check=True).stdout.strip()
+    libs = os.path.join(platlib, "pysplishsplash.libs")
+    preload = sorted(glob.glob(os.path.join(libs, "libGLdispatch-*.so*")) + glob.glob(os.path.join(libs, "libGLX-*.so*")))
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "LD_PRELOAD": " ".join(preload)}
+    proc = subprocess.run([python, SPLASH_SCRIPT, "--n", str(n_per_a), "--t-end", str(t_end_s), "--stiffness",
+                           str(stiffness), "--dt", str(dt), "--dt-max", str(dt_max)],
+                          capture_output=True, text=True, check=True, env=env)
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+PARTS = ("taylor_green", "taylor_green_3d", "sweep", "memory", "dam_break", "startup", "splishsplash")
 
 
 def _memory(row) -> str:
@@ -371,6 +399,31 @@ def table(data) -> str:
                    "| a full `import jax_md` afterwards |\n| --- | --- | --- | --- | --- |\n"
                    f"| {r['import_s']:.2f} s ({runs} s) | {r['first_simulate_s']:.2f} s | {r['compile_s']:.2f} s | "
                    f"{r['compilations']} | {r['import_jax_md_after_s']:.2f} s |")
+    splash = ""
+    if "splishsplash" in data:
+        ours, theirs = data["splishsplash"]["jaxsph"], data["splishsplash"]["splishsplash"]
+        runs = ", ".join(f"{w:.1f}" for w in ours["wall_time_s_runs"])
+        lines = ["| code, method, time step | particles (fluid + walls) | steps | wall time | simulated s per wall s "
+                 "| M particle-steps/s | every fluid particle in the tank | front at t = 1 s |",
+                 "| --- | --- | --- | --- | --- | --- | --- | --- |",
+                 f"| jaxsph `dam_break(dx=1/33)` defaults (δ-SPH, Wendland h = 3·dx, adaptive dt "
+                 f"{ours['dt_min']:.3g}–{ours['dt_max']:.3g} s) | {ours['fluid']:,} + {ours['particles'] - ours['fluid']:,} "
+                 f"| {ours['steps']:,} | {ours['wall_time_s']:.1f} s (median of {runs} s, fresh processes; "
+                 f"{ours['compile_time_s']:.1f} s compiling) | {ours['simulated_s_per_wall_s']:.3f} "
+                 f"({ours['simulated_s_per_wall_s_after_compile']:.3f} after compiling) | "
+                 f"{ours['particle_steps_per_s'] / 1e6:.2f} | {'yes' if ours['inside'] else 'no'} | {ours['front']:.2f} a |"]
+        for r in theirs:
+            step = f"dt = {r['dt']:.3g} s (jaxsph's mean)" if r["dt"] else f"its CFL rule (cflFactor 0.5), dt ≤ {r['dt_max']:.3g} s"
+            runs = ", ".join(f"{w:.1f}" for w in r["steps_wall_s_runs"])
+            lines.append(f"| SPlisHSPlasH {r['method']} (cubic spline, support 2·dx), {step} | {r['fluid']:,} + "
+                         f"{r['boundary']:,} | {r['steps']:,} | {r['steps_wall_s']:.1f} s (median of {runs} s) | "
+                         f"{r['simulated_s_per_wall_s']:.3f} | {r['particle_steps_per_s'] / 1e6:.2f} | "
+                         f"{'yes' if r['inside'] else 'no'} | {r['front']:.2f} a |")
+        splash = ("\n\nAgainst SPlisHSPlasH (`--only splishsplash --splash-python PYTHON`, PYTHON an interpreter "
+                  "with `pysplishsplash`): the dam break at dx = a/33 to t = 1 s, through the far-wall impact, "
+                  "SPlisHSPlasH's WCSPH with jaxsph's Tait stiffness B = ρ0c0²/7 (the same sound speed; it "
+                  "clamps ρ at ρ0, so its fluid is never in tension; one layer of boundary particles, "
+                  "no viscosity), 2 OpenMP threads, the median of three runs of its steps:\n\n" + "\n".join(lines))
     machine = f"{info['cpus']} CPU cores ({info['machine']}, JAX {info['jax']}, backend {info['backend']})"
     return (f"On {machine}; each table is one run of its part of `python experiments/benchmark.py` "
             "(stored in `experiments/results/benchmark.json`). 2D Taylor–Green (`--only taylor_green`): warm "
@@ -386,7 +439,7 @@ def table(data) -> str:
             "same run, the numba step at nx = 200 run right after each row:\n\n" + "\n".join(dams)
             + "\n\n3D Taylor–Green (`--only taylor_green_3d`: warm steps, the medians of three runs of N and "
             "of 2N steps, a fresh process per size), with the process's peak memory and the numba step run "
-            "right after each size:\n\n" + "\n".join(tgv3) + startup)
+            "right after each size:\n\n" + "\n".join(tgv3) + startup + splash)
 
 
 def main(argv=None):
@@ -402,6 +455,10 @@ def main(argv=None):
     parser.add_argument("--dam-break-3d", type=int, metavar="N", help=argparse.SUPPRESS)
     parser.add_argument("--taylor-green-3d", type=int, metavar="N", help=argparse.SUPPRESS)
     parser.add_argument("--dam-break-2d", nargs=3, metavar=("N", "CFL", "SKIN"), help=argparse.SUPPRESS)
+    parser.add_argument("--t-end-s", type=float, help=argparse.SUPPRESS)
+    parser.add_argument("--splash-python", metavar="PYTHON",
+                        help="an interpreter with pysplishsplash: `--only splishsplash` runs SPlisHSPlasH's WCSPH "
+                             "on the dam break at a/33 to t = 1 s beside jaxsph's")
     args = parser.parse_args(argv)
     if args.table:
         with open(args.out) as f:
@@ -417,7 +474,7 @@ def main(argv=None):
     if args.dam_break_2d:
         n, cfl, skin = args.dam_break_2d
         print(json.dumps(bench_dam_break_2d(int(n), cfl=None if cfl == "default" else float(cfl),
-                                            skin=None if skin == "default" else float(skin))))
+                                            skin=None if skin == "default" else float(skin), t_end_s=args.t_end_s)))
         return
     parts = args.only or PARTS
     data = {}
@@ -541,6 +598,42 @@ def main(argv=None):
               f"{dam3['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s, peak memory "
               f"{dam3['peak_rss_bytes'] / 2**30:.2f} GiB", flush=True)
         store("dam_break", [*runs, dam3])
+    if "splishsplash" in parts:
+        if not args.splash_python:
+            parser.error("--only splishsplash needs --splash-python (an interpreter with pysplishsplash)")
+        import subprocess
+        import sys
+
+        # The Koshizuka & Oka dam break at a/33 to t = 1 s, through the far-wall impact: jaxsph's
+        # defaults in three fresh processes, then SPlisHSPlasH's WCSPH with jaxsph's Tait
+        # stiffness (the same sound speed) three times at each time step.
+        ours = []
+        for _ in range(3):
+            proc = subprocess.run([sys.executable, __file__, "--dam-break-2d", "33", "default", "default",
+                                   "--t-end-s", "1.0"], capture_output=True, text=True, check=True)
+            ours.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+        mine = sorted(ours, key=lambda r: r["wall_time_s"])[1]
+        mine.update(wall_time_s_runs=sorted(r["wall_time_s"] for r in ours),
+                    simulated_s_per_wall_s=mine["t_end_s"] / mine["wall_time_s"],
+                    simulated_s_per_wall_s_after_compile=mine["t_end_s"] / mine["run_time_s"])
+        print(f"jaxsph dam break a/33 to t = 1 s: median {mine['wall_time_s']:.1f} s ({mine['compile_time_s']:.1f} s "
+              f"compiling), {mine['steps']} steps, {mine['simulated_s_per_wall_s']:.3f} simulated s per wall s "
+              f"({mine['simulated_s_per_wall_s_after_compile']:.3f} after compiling)", flush=True)
+        theirs = []
+        mean_dt = mine["t_end_s"] / mine["steps"]
+        for dt in (mean_dt, 0.0):  # jaxsph's mean step; SPlisHSPlasH's own CFL rule
+            runs = [splishsplash_run(args.splash_python, 33, 1.0, mine["stiffness"], dt) for _ in range(3)]
+            row = sorted(runs, key=lambda r: r["steps_wall_s"])[1]
+            row.update(steps_wall_s_runs=sorted(r["steps_wall_s"] for r in runs),
+                       particle_steps_per_s=row["steps"] * (row["fluid"] + row["boundary"]) / row["steps_wall_s"])
+            theirs.append(row)
+            print(f"SPlisHSPlasH WCSPH ({'dt = %.3g s' % dt if dt else 'its CFL rule'}): {row['fluid']} + "
+                  f"{row['boundary']} particles, {row['steps']} steps in {row['steps_wall_s']:.1f} s, "
+                  f"{row['simulated_s_per_wall_s']:.3f} simulated s per wall s, every fluid particle in the tank: "
+                  f"{row['inside']}", flush=True)
+        row = dict(jaxsph=mine, splishsplash=theirs)
+        machine_reference(row)
+        store("splishsplash", row)
     print(f"wrote {args.out}")
 
 
