@@ -14,6 +14,7 @@ import pytest
 import jaxsph as js
 from jaxsph._jax_md import partition
 from jaxsph.run import member_params
+from jaxsph.run.driver import Group, drive
 from jaxsph.run.program import Members, make_simulation
 from jaxsph.status import StatusFlag
 
@@ -125,3 +126,83 @@ def test_a_sweeps_regrowth_grows_only_what_overflowed(tgv_small):
     assert not bool(jnp.any(grown.nbrs.did_buffer_overflow))
     for m in range(2):
         np.testing.assert_array_equal(np.sort(np.asarray(grown.nbrs.idx[m]), axis=1), np.sort(np.asarray(nbrs.idx), axis=1))
+
+
+def test_a_sweep_whose_list_overflows_runs_again_only_the_group_that_overflowed():
+    """Two members of the a/10 dam break (float64) in groups of one (the CPU default), the
+    second with a list of two thirds of the capacities whose reference lies half a tank away,
+    so that it overflows at its first step: through the run loop only that group's chunk is
+    called again, going on from where it stopped, and both members end as with ample lists
+    (the same steps to the same time, the same state)."""
+    scene = js.scenes.dam_break(dx=1 / 10, dtype=np.float64)
+    params = member_params(scene.params, alpha=[0.05, 0.1])
+    members = Members(1)
+    sim = make_simulation(scene.replace(params=jax.tree_util.tree_map(lambda a: a[0], params)), members=members)
+    state, _ = sim.prepare(scene.state, scene.params)
+    nbrs = sim.allocate(state.x)
+    per_group = [members.shard(jax.tree_util.tree_map(lambda a, k=k: np.asarray(a)[k:k + 1], params)) for k in (0, 1)]
+    carries = [sim.init(state, p, nbrs) for p in per_group]
+    nb = carries[1].nbrs
+    rows, cells = 2 * nb.idx.shape[-1] // 3, 2 * nb.cell_list_capacity // 3
+    tight = dataclasses.replace(nb, idx=nb.idx[..., :rows], max_occupancy=rows, cell_list_capacity=cells,
+                                reference_position=nb.reference_position + 2.0)
+    t_end = 0.3 * scene.meta["time_scale"]
+
+    class Counting:
+        """The simulation, counting its chunk calls."""
+
+        def __init__(self):
+            self.calls = 0
+
+        def __getattr__(self, name):
+            return getattr(sim, name)
+
+        def chunk(self, *args):
+            self.calls += 1
+            return sim.chunk(*args)
+
+    def run(second):
+        groups = []
+        for carry, p in ((carries[0], per_group[0]), (second, per_group[1])):
+            dt, n = members.shard((np.asarray(sim.dt_limit(carries[0], p), np.float64), np.full(1, 400, np.int32)))
+            groups.append(Group(carry, p, dt, n))
+        counting = Counting()
+        ends, regrowths = drive(counting, groups, [t_end])
+        return ends, regrowths, counting.calls
+
+    tight_ends, tight_regrowths, tight_calls = run(dataclasses.replace(carries[1], nbrs=tight))
+    ample_ends, ample_regrowths, ample_calls = run(carries[1])
+    assert (tight_regrowths, tight_calls) == (1, 3) and (ample_regrowths, ample_calls) == (0, 2)
+    for tight_end, ample_end in zip(tight_ends, ample_ends):
+        assert int(tight_end.status[0]) == 0 and int(tight_end.step[0]) == int(ample_end.step[0]) > 0
+        assert float(tight_end.t[0]) == pytest.approx(t_end, rel=1e-12)
+        np.testing.assert_allclose(tight_end.state.x, ample_end.state.x, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(tight_end.state.v, ample_end.state.v, rtol=0, atol=1e-11)
+    assert tight_ends[1].nbrs.idx.shape == tight_ends[0].nbrs.idx.shape  # one capacity again
+
+
+def test_a_vectorised_group_whose_list_overflows_reruns_its_interval():
+    """The same two members as one vmapped group (``Members(2)``) with the tight list: the
+    group reruns the interval from its start with a larger list and ends as with an ample one."""
+    scene = js.scenes.dam_break(dx=1 / 10, dtype=np.float64)
+    params = member_params(scene.params, alpha=[0.05, 0.1])
+    members = Members(2)
+    sim = make_simulation(scene.replace(params=jax.tree_util.tree_map(lambda a: a[0], params)), members=members)
+    state, _ = sim.prepare(scene.state, scene.params)
+    group_params = members.shard(jax.tree_util.tree_map(np.asarray, params))
+    carry = sim.init(state, group_params, sim.allocate(state.x))
+    nb = carry.nbrs
+    rows, cells = 2 * nb.idx.shape[-1] // 3, 2 * nb.cell_list_capacity // 3
+    tight = dataclasses.replace(nb, idx=nb.idx[..., :rows], max_occupancy=rows, cell_list_capacity=cells,
+                                reference_position=nb.reference_position + 2.0)
+    t_end = 0.3 * scene.meta["time_scale"]
+    dt, n = members.shard((np.asarray(sim.dt_limit(carry, group_params), np.float64), np.full(2, 400, np.int32)))
+    (tight_end,), tight_regrowths = drive(sim, [Group(dataclasses.replace(carry, nbrs=tight), group_params, dt, n)],
+                                          [t_end])
+    (ample_end,), ample_regrowths = drive(sim, [Group(carry, group_params, dt, n)], [t_end])
+    assert tight_regrowths == 1 and ample_regrowths == 0
+    assert np.all(np.asarray(tight_end.status) == 0)
+    np.testing.assert_array_equal(tight_end.step, ample_end.step)
+    np.testing.assert_allclose(tight_end.t, t_end, rtol=1e-12)
+    np.testing.assert_allclose(tight_end.state.x, ample_end.state.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(tight_end.state.v, ample_end.state.v, rtol=0, atol=1e-11)

@@ -4,8 +4,10 @@
 `simulate`; one per group of members for `sweep`) through the frame times ``targets``: for
 each frame interval it dispatches the compiled chunk of every group, reads the status codes
 once, and on a neighbour-list overflow gives the run a larger list and goes on from the
-state where it overflowed (`Simulation.resume`; a sweep's groups grow their lists and rerun
-the interval from its start, `Simulation.regrow`), so the result is that of a list that never
+state where it overflowed (`Simulation.resume`; a sweep's groups on the cell build,
+`Simulation.resume_groups`: those that did not overflow keep their frame, a group of one
+member goes on from where it stopped, a larger one reruns the interval; on jax-md's build
+every group reruns it, `Simulation.regrow`), so the result is that of a list that never
 overflowed. Then each
 observer sees the frame. The loop ends after the last frame, or once every member has failed.
 
@@ -108,19 +110,24 @@ def _drive(sim, groups, targets, observers, interrupted):
         t_arr = jnp.asarray(t_frame, sim.dtype)
         starts = carries
         n_steps = [g.n_steps for g in groups]
+        pending = [True] * len(groups)
         while True:
             # Dispatched one after another without waiting; the host syncs on the codes.
-            carries = [sim.chunk(c, g.params, g.dt, n, t_arr) for c, g, n in zip(starts, groups, n_steps)]
+            carries = [sim.chunk(c, g.params, g.dt, n, t_arr) if run else c
+                       for c, g, n, run in zip(starts, groups, n_steps, pending)]
             codes = status_codes(carries)
             overflow = ((codes & StatusFlag.NEIGHBOR_OVERFLOW) != 0) & ((codes & FAILURE_MASK) == 0)
             if not overflow.any():
                 break
             # The pairs inside h are those of an ample list either way, so the result is an
             # ample list's. One run goes on from the state where its list overflowed, with a
-            # new list sized there; a sweep's groups rerun the interval from its start.
+            # new list sized there; so does a sweep's group of one member on the cell build,
+            # and its groups that did not overflow keep their frame; others rerun the interval.
             if sim.resumes_after_overflow:
                 n_steps = [n - (c.step - s.step) for n, c, s in zip(n_steps, carries, starts)]
                 starts = sim.resume(carries)
+            elif sim.members is not None and sim.neighbor_fn.sized_by_need:
+                starts, n_steps, pending = sim.resume_groups(starts, carries, n_steps)
             else:
                 starts = sim.regrow(starts, carries)
             regrowths += 1

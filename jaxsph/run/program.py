@@ -348,8 +348,9 @@ class Simulation:
 
     def regrow(self, starts: list[Carry], stopped: list[Carry] | None = None) -> list[Carry]:
         """The carries ``starts`` with neighbour lists of a larger capacity, built at their
-        positions, to rerun a chunk from its start after an overflow (sweeps, and one run on
-        jax-md's build; one run on the cell build goes on from where it stopped, `resume`).
+        positions, to rerun a chunk from its start after an overflow (jax-md's build; on the
+        cell build one run goes on from where it stopped, `resume`, and a sweep's groups
+        `resume_groups`).
 
         A sweep's groups share one capacity. With the cell build, ``stopped`` (the carries the
         overflowed chunk returned: each overflowed member's last good state, and its list,
@@ -390,8 +391,50 @@ class Simulation:
     @property
     def resumes_after_overflow(self) -> bool:
         """Whether an overflowed chunk goes on from where it stopped (`resume`): one run on
-        the cell build. Sweeps, and jax-md's build, rerun the interval (`regrow`)."""
+        the cell build. A sweep on the cell build goes on group by group (`resume_groups`);
+        jax-md's build reruns the interval (`regrow`)."""
         return self.members is None and self.neighbor_fn.sized_by_need
+
+    def resume_groups(self, starts: list[Carry], stopped: list[Carry], n_steps: list) -> tuple[list, list, list]:
+        """A sweep's groups after an overflow (cell build): ``(carries, n_steps, pending)``.
+
+        The groups share one capacity, sized over every overflowed member's stopped state
+        (`sized_capacities`) and at least every group's current one. A group none of whose
+        members overflowed keeps what its chunk returned (the frame reached, or a failure)
+        and is not run again (``pending`` False). A group of one member that overflowed goes
+        on from its last good state with the overflow cleared and the steps it has left
+        (as `resume` does for one run); a larger group with an overflowed member reruns the
+        interval from its start. Every group's list is rebuilt, at the capacity, at the
+        state it goes on from."""
+        flag = int(StatusFlag.NEIGHBOR_OVERFLOW)
+        rows = max(c.nbrs.idx.shape[-1] for c in (*starts, *stopped))
+        cells = max(int(c.nbrs.cell_list_capacity) for c in (*starts, *stopped))
+        overflowed, over = [], []
+        for c in stopped:
+            members = np.flatnonzero(np.atleast_1d(np.asarray(c.status)) & flag)
+            codes = np.atleast_1d(np.asarray(c.nbrs.error.code))
+            overflowed += [(self.allocate(np.asarray(c.state.x[m])), int(codes[m])) for m in members]
+            over.append(len(members) > 0)
+        rows, cells = self.sized_capacities(rows, cells, overflowed)
+        bases, steps_left, pending = [], [], []
+        for start, stop, n, grew in zip(starts, stopped, n_steps, over):
+            if not grew:
+                bases.append(stop), steps_left.append(n), pending.append(False)
+            elif self.members.group == 1:
+                bases.append(dataclasses.replace(stop, status=stop.status & ~flag))
+                steps_left.append(n - (stop.step - start.step)), pending.append(True)
+            else:
+                bases.append(start), steps_left.append(n), pending.append(True)
+        x0 = bases[0].state.x[0]
+        half_box = 0.5 * jnp.asarray(self.space.box, dtype=x0.dtype)
+        while True:
+            template = self.allocate(x0, at_least=(rows, cells))
+            lists = [_rebuild_program()(template, to_box(self.space, c.state.x), half_box) for c in bases]
+            if not any(bool(jnp.any(nb.did_buffer_overflow)) for nb in lists):
+                carries = [dataclasses.replace(c, nbrs=self.members.shard(nb)) for c, nb in zip(bases, lists)]
+                return carries, steps_left, pending
+            rows = int(1.5 * template.idx.shape[1]) + 1
+            cells = int(1.5 * template.cell_list_capacity) + 1
 
     def resume(self, stopped: list[Carry]) -> list[Carry]:
         """The carry an overflowed chunk returned (its last good state: positions, velocities,
