@@ -240,7 +240,36 @@ def test_default_taylor_green_beats_edac_over_the_whole_run(taylor_green_default
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the δ⁺-SPH default reaches L∞ 0.030 (L1 0.029) at nx = 50")
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="the δ⁺-SPH default reaches L∞ 0.030 (L1 0.029) at nx = 50")
 def test_default_taylor_green_meets_the_low_noise_target(taylor_green_default_nx50):
     linf, l1 = _decay_errors(taylor_green_default_nx50)
     assert linf <= 0.02 and l1 <= 0.03
+
+
+@pytest.fixture(scope="module")
+def taylor_green_default_ladder(taylor_green_default_nx50):
+    """The default model at nx = 25, 50 and 100, 21 frames to t = 1 (nx = 50 shared)."""
+    runs = {50: taylor_green_default_nx50}
+    for nx in (25, 100):
+        runs[nx] = js.simulate(js.scenes.taylor_green(nx=nx), t_end=1.0, n_frames=21)
+    return runs
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="at nx = 100 the δ⁺-SPH default reaches L∞ 0.016 (L1 0.009)")
+def test_default_taylor_green_meets_the_low_noise_target_at_nx100(taylor_green_default_ladder):
+    linf, l1 = _decay_errors(taylor_green_default_ladder[100])
+    assert linf <= 0.01 and l1 <= 0.02
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="the velocity L2 at t = 1 falls at an observed order of 0.66 (0.042, 0.027, "
+                                       "0.017 at nx = 25, 50, 100)")
+def test_default_taylor_green_velocity_error_falls_at_order_one_and_a_half(taylor_green_default_ladder):
+    errors = []
+    for nx, res in sorted(taylor_green_default_ladder.items()):
+        sc = res.scene
+        errors.append(sc.meta["velocity_error"](res.frames.x[-1], res.frames.v[-1], float(res.frames.t[-1])))
+    order = -np.polyfit(np.log([25, 50, 100]), np.log(errors), 1)[0]
+    print(f"Taylor-Green velocity L2 at t = 1: {errors}, observed order {order:.2f}")
+    assert errors[0] > errors[1] > errors[2] and order >= 1.5
