@@ -181,28 +181,48 @@ def test_a_sweep_whose_list_overflows_runs_again_only_the_group_that_overflowed(
     assert tight_ends[1].nbrs.idx.shape == tight_ends[0].nbrs.idx.shape  # one capacity again
 
 
-def test_a_vectorised_group_whose_list_overflows_reruns_its_interval():
-    """The same two members as one vmapped group (``Members(2)``) with the tight list: the
-    group reruns the interval from its start with a larger list and ends as with an ample one."""
+def test_a_vectorised_group_goes_on_where_one_member_overflowed_and_the_other_had_finished():
+    """Two members of the a/10 dam break (float64) as one vmapped group (``Members(2)``), a
+    stiff one and a soft one that takes a quarter of its steps, with rows cut to six slots
+    above the fullest row of the start: the stiff member's list overflows after the soft one
+    has reached the frame. The group goes on from there: the soft member takes no step more,
+    and both end as with an ample list (the same steps to the same time, the same state)."""
     scene = js.scenes.dam_break(dx=1 / 10, dtype=np.float64)
-    params = member_params(scene.params, alpha=[0.05, 0.1])
+    stiffness = float(scene.params.stiffness)
+    params = member_params(scene.params, stiffness=[16.0 * stiffness, stiffness])
     members = Members(2)
     sim = make_simulation(scene.replace(params=jax.tree_util.tree_map(lambda a: a[0], params)), members=members)
     state, _ = sim.prepare(scene.state, scene.params)
     group_params = members.shard(jax.tree_util.tree_map(np.asarray, params))
     carry = sim.init(state, group_params, sim.allocate(state.x))
     nb = carry.nbrs
-    rows, cells = 2 * nb.idx.shape[-1] // 3, 2 * nb.cell_list_capacity // 3
-    tight = dataclasses.replace(nb, idx=nb.idx[..., :rows], max_occupancy=rows, cell_list_capacity=cells,
-                                reference_position=nb.reference_position + 2.0)
-    t_end = 0.3 * scene.meta["time_scale"]
-    dt, n = members.shard((np.asarray(sim.dt_limit(carry, group_params), np.float64), np.full(2, 400, np.int32)))
-    (tight_end,), tight_regrowths = drive(sim, [Group(dataclasses.replace(carry, nbrs=tight), group_params, dt, n)],
-                                          [t_end])
+    rows = int(np.max(np.sum(np.asarray(nb.idx) < state.n, axis=-1))) + 6
+    tight = dataclasses.replace(nb, idx=nb.idx[..., :rows], max_occupancy=rows)
+    t_end = scene.meta["time_scale"]
+    dt, n = members.shard((np.asarray(sim.dt_limit(carry, group_params), np.float64), np.full(2, 4000, np.int32)))
+    returned = []
+
+    class Recording:
+        """The simulation, keeping each chunk's status and step count."""
+
+        def __getattr__(self, name):
+            return getattr(sim, name)
+
+        def chunk(self, carry, *args):
+            out = sim.chunk(carry, *args)
+            returned.append((np.asarray(carry.step), np.asarray(out.status), np.asarray(out.step)))
+            return out
+
+    (tight_end,), tight_regrowths = drive(Recording(), [Group(dataclasses.replace(carry, nbrs=tight), group_params,
+                                                              dt, n)], [t_end])
+    _, first_status, first_steps = returned[0]
+    assert first_status.tolist() == [int(StatusFlag.NEIGHBOR_OVERFLOW), 0]  # the case this test is about
     (ample_end,), ample_regrowths = drive(sim, [Group(carry, group_params, dt, n)], [t_end])
-    assert tight_regrowths == 1 and ample_regrowths == 0
+    assert tight_regrowths == 1 and ample_regrowths == 0 and len(returned) == 2
+    np.testing.assert_array_equal(returned[1][0], first_steps)  # went on from where it stopped
     assert np.all(np.asarray(tight_end.status) == 0)
     np.testing.assert_array_equal(tight_end.step, ample_end.step)
+    assert int(tight_end.step[1]) == int(first_steps[1])  # the finished member took no step more
     np.testing.assert_allclose(tight_end.t, t_end, rtol=1e-12)
     np.testing.assert_allclose(tight_end.state.x, ample_end.state.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(tight_end.state.v, ample_end.state.v, rtol=0, atol=1e-11)

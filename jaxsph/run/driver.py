@@ -5,10 +5,9 @@
 each frame interval it dispatches the compiled chunk of every group, reads the status codes
 once, and on a neighbour-list overflow gives the run a larger list and goes on from the
 state where it overflowed (`Simulation.resume`; a sweep's groups on the cell build,
-`Simulation.resume_groups`: those that did not overflow keep their frame, a group of one
-member goes on from where it stopped, a larger one reruns the interval; on jax-md's build
-every group reruns it, `Simulation.regrow`), so the result is that of a list that never
-overflowed. Then each
+`Simulation.resume_groups`: those that did not overflow keep their frame, the others go on
+from where they stopped; on jax-md's build every group reruns the interval,
+`Simulation.regrow`), so the result is that of a list that never overflowed. Then each
 observer sees the frame. The loop ends after the last frame, or once every member has failed.
 
 Observers are objects with ``frame(t, carries, ok)`` (``ok``: a bool per member) and
@@ -121,8 +120,8 @@ def _drive(sim, groups, targets, observers, interrupted):
                 break
             # The pairs inside h are those of an ample list either way, so the result is an
             # ample list's. One run goes on from the state where its list overflowed, with a
-            # new list sized there; so does a sweep's group of one member on the cell build,
-            # and its groups that did not overflow keep their frame; others rerun the interval.
+            # new list sized there; so does a sweep's group on the cell build whose list
+            # overflowed, and its other groups keep their frame. jax-md's build reruns.
             if sim.resumes_after_overflow:
                 n_steps = [n - (c.step - s.step) for n, c, s in zip(n_steps, carries, starts)]
                 starts = sim.resume(carries)

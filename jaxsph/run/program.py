@@ -121,9 +121,13 @@ def make_chunk(step, axis_name=None, limit=None):
                     jnp.where(taken, jnp.maximum(high, step_dt), high))
 
         # The counters start from the carry's own values, so that under shard_map they vary
-        # along the member axis as the carry does (a constant start would not).
+        # along the member axis as the carry does (a constant start would not). A carry
+        # already at a frame time after the start (a sweep member that reached it before
+        # another member's list overflowed, `Simulation.resume_groups`) is done and takes no
+        # step; the first carry's dt = 0 step to t = 0 (`Simulation.init`) is taken.
         zero_t = carry.t * 0
-        start = ((carry.step * 0).astype(jnp.int32), carry, carry.step < 0, zero_t + jnp.inf, zero_t)
+        done = (carry.t >= t_frame) & (t_frame > 0)
+        start = ((carry.step * 0).astype(jnp.int32), carry, done, zero_t + jnp.inf, zero_t)
         _, out, done, low, high = jax.lax.while_loop(cond, body, start)
         return out, low, high, done | (params.dt > 0)
 
@@ -401,11 +405,11 @@ class Simulation:
         The groups share one capacity, sized over every overflowed member's stopped state
         (`sized_capacities`) and at least every group's current one. A group none of whose
         members overflowed keeps what its chunk returned (the frame reached, or a failure)
-        and is not run again (``pending`` False). A group of one member that overflowed goes
-        on from its last good state with the overflow cleared and the steps it has left
-        (as `resume` does for one run); a larger group with an overflowed member reruns the
-        interval from its start. Every group's list is rebuilt, at the capacity, at the
-        state it goes on from."""
+        and is not run again (``pending`` False). A group with an overflowed member goes on
+        from what its chunk returned, the overflow cleared, each member with the steps it has
+        left (as `resume` does for one run): a member that reached the frame time or failed
+        takes no step. Every group's list is rebuilt, at the capacity, at the state it goes
+        on from."""
         flag = int(StatusFlag.NEIGHBOR_OVERFLOW)
         rows = max(c.nbrs.idx.shape[-1] for c in (*starts, *stopped))
         cells = max(int(c.nbrs.cell_list_capacity) for c in (*starts, *stopped))
@@ -418,13 +422,12 @@ class Simulation:
         rows, cells = self.sized_capacities(rows, cells, overflowed)
         bases, steps_left, pending = [], [], []
         for start, stop, n, grew in zip(starts, stopped, n_steps, over):
-            if not grew:
-                bases.append(stop), steps_left.append(n), pending.append(False)
-            elif self.members.group == 1:
+            if grew:
                 bases.append(dataclasses.replace(stop, status=stop.status & ~flag))
-                steps_left.append(n - (stop.step - start.step)), pending.append(True)
+                steps_left.append(n - (stop.step - start.step))
             else:
-                bases.append(start), steps_left.append(n), pending.append(True)
+                bases.append(stop), steps_left.append(n)
+            pending.append(grew)
         x0 = bases[0].state.x[0]
         half_box = 0.5 * jnp.asarray(self.space.box, dtype=x0.dtype)
         while True:
