@@ -46,19 +46,6 @@ def test_taylor_green_reference_table(tgv50):
         assert abs(v[0, 0]) == pytest.approx(umax, abs=2e-6)
 
 
-@pytest.mark.slow
-def test_taylor_green_velocity_error_converges(tgv50):
-    errors = []
-    for nx in (25, 50, 100):
-        sc = js.scenes.taylor_green(nx=nx, reynolds=100.0)
-        res = tgv50[1] if nx == 50 else js.simulate(sc, t_end=0.5, n_frames=3)
-        errors.append(sc.meta["velocity_error"](res.frames.x[-1], res.frames.v[-1], 0.5))
-    order = -np.polyfit(np.log([25, 50, 100]), np.log(errors), 1)[0]
-    print(f"TGV velocity L2 errors {errors}, fitted order {order:.2f}")
-    assert errors[0] > errors[1] > errors[2]
-    assert order > 0.5
-
-
 def test_frames_land_on_exact_times(tgv_small):
     res = js.simulate(tgv_small, t_end=0.07, n_frames=8)
     np.testing.assert_allclose(res.frames.t, np.linspace(0.0, 0.07, 8), rtol=0, atol=0)

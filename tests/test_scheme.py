@@ -256,6 +256,20 @@ def taylor_green_default_ladder(taylor_green_default_nx50):
 
 
 @pytest.mark.slow
+def test_taylor_green_velocity_error_converges(taylor_green_default_ladder):
+    """The velocity L2 error at t = 0.5 falls with resolution over nx = 25, 50, 100, at an
+    observed order above 0.5 (a guard: the target, 1.5 at t = 1, is the strict xfail below)."""
+    errors = []
+    for nx, res in sorted(taylor_green_default_ladder.items()):
+        k = int(np.flatnonzero(np.isclose(res.frames.t, 0.5))[0])
+        errors.append(res.scene.meta["velocity_error"](res.frames.x[k], res.frames.v[k], 0.5))
+    order = -np.polyfit(np.log([25, 50, 100]), np.log(errors), 1)[0]
+    print(f"TGV velocity L2 errors at t = 0.5 {errors}, fitted order {order:.2f}")
+    assert errors[0] > errors[1] > errors[2]
+    assert order > 0.5
+
+
+@pytest.mark.slow
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason="at nx = 100 the δ⁺-SPH default reaches L∞ 0.016 (L1 0.009)")
 def test_default_taylor_green_meets_the_low_noise_target_at_nx100(taylor_green_default_ladder):
     linf, l1 = _decay_errors(taylor_green_default_ladder[100])
