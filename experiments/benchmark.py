@@ -308,6 +308,18 @@ def bench_startup(repeats=3):
     return dict(scene="taylor_green_2d", nx=50, repeats=repeats, **row)
 
 
+def fresh(*flag, env=None):
+    """One run of this script with ``flag`` in a fresh process (``env`` added to the
+    environment): what a user's script sees, every first-call cost included; its last
+    line of output as JSON."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, __file__, *flag], capture_output=True, text=True, check=True,
+                          env=None if env is None else {**os.environ, **env})
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 SPLASH_SCRIPT = os.path.join(os.path.dirname(__file__), "splishsplash_dam_break.py")
 
 
@@ -517,14 +529,9 @@ def main(argv=None):
                 rows.append(row)
         store("taylor_green", rows)
     if "taylor_green_3d" in parts:
-        import subprocess
-        import sys
-
         rows = []
         for nx in ([20] if args.quick else [20, 40, 60, 100]):
-            proc = subprocess.run([sys.executable, __file__, "--taylor-green-3d", str(nx)], capture_output=True,
-                                  text=True, check=True)
-            row = json.loads(proc.stdout.strip().splitlines()[-1])
+            row = fresh("--taylor-green-3d", str(nx))
             machine_reference(row)
             rows.append(row)
             store("taylor_green_3d", rows)  # a run cut short keeps the sizes it finished
@@ -553,15 +560,6 @@ def main(argv=None):
               f"{memory['temp_bytes']['no_checkpoint'] / 2**20:.1f} MiB without", flush=True)
         store("rollout_gradient_memory", memory)
     if "dam_break" in parts:
-        import subprocess
-        import sys
-
-        def fresh(*flag, env=None):
-            """One run in a fresh process: what a user's script sees, every first-call cost included."""
-            proc = subprocess.run([sys.executable, __file__, *flag], capture_output=True, text=True, check=True,
-                                  env=None if env is None else {**os.environ, **env})
-            return json.loads(proc.stdout.strip().splitlines()[-1])
-
         # The defaults, and twice the acoustic Courant number (stable through
         # the far-wall impact, same front at a/25 and a/50: see README). Each setting runs three
         # times, each in a fresh process: this 2-core machine's speed drifts by ±20 % or more.
@@ -601,17 +599,10 @@ def main(argv=None):
     if "splishsplash" in parts:
         if not args.splash_python:
             parser.error("--only splishsplash needs --splash-python (an interpreter with pysplishsplash)")
-        import subprocess
-        import sys
-
         # The Koshizuka & Oka dam break at a/33 to t = 1 s, through the far-wall impact: jaxsph's
         # defaults in three fresh processes, then SPlisHSPlasH's WCSPH with jaxsph's Tait
         # stiffness (the same sound speed) three times at each time step.
-        ours = []
-        for _ in range(3):
-            proc = subprocess.run([sys.executable, __file__, "--dam-break-2d", "33", "default", "default",
-                                   "--t-end-s", "1.0"], capture_output=True, text=True, check=True)
-            ours.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+        ours = [fresh("--dam-break-2d", "33", "default", "default", "--t-end-s", "1.0") for _ in range(3)]
         mine = sorted(ours, key=lambda r: r["wall_time_s"])[1]
         mine.update(wall_time_s_runs=sorted(r["wall_time_s"] for r in ours),
                     simulated_s_per_wall_s=mine["t_end_s"] / mine["wall_time_s"],

@@ -107,9 +107,10 @@ def test_sharded_sweep_equals_unsharded(tmp_path):
 
 
 def test_a_sweeps_regrowth_grows_only_what_overflowed(tgv_small):
-    """A sweep's lists after one member's cell overflow: the cells get a quarter more room,
-    the rows keep theirs (where the stopped states need no more), and every member's list is
-    rebuilt at its start without overflowing."""
+    """A sweep's lists after one member's cell overflow (`Simulation.resume_groups`): the
+    cells get a quarter more room, the rows keep theirs (where the stopped states need no
+    more), and every member's list is rebuilt where it goes on from without overflowing,
+    the overflow cleared and the group still to run."""
     members = Members(2)
     params = member_params(tgv_small.params, nu=NU)
     sim = make_simulation(tgv_small.replace(params=jax.tree_util.tree_map(lambda a: a[0], params)), members=members)
@@ -120,7 +121,8 @@ def test_a_sweeps_regrowth_grows_only_what_overflowed(tgv_small):
     error = partition.PartitionError(jnp.asarray([0, cell_overflow], jnp.uint8))
     stopped = dataclasses.replace(carry, status=jnp.asarray([0, int(StatusFlag.NEIGHBOR_OVERFLOW)], jnp.int32),
                                   nbrs=dataclasses.replace(carry.nbrs, error=error))
-    (grown,) = sim.regrow([carry], [stopped])
+    (grown,), _, pending = sim.resume_groups([carry], [stopped], [carry.step])
+    assert pending == [True] and np.all(np.asarray(grown.status) == 0)
     rows, cells = nbrs.idx.shape[1], nbrs.cell_list_capacity
     assert grown.nbrs.idx.shape[-1] == rows and grown.nbrs.cell_list_capacity == cells + max(2, cells // 4)
     assert not bool(jnp.any(grown.nbrs.did_buffer_overflow))

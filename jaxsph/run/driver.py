@@ -128,7 +128,7 @@ def _drive(sim, groups, targets, observers, interrupted):
             elif sim.members is not None and sim.neighbor_fn.sized_by_need:
                 starts, n_steps, pending = sim.resume_groups(starts, carries, n_steps)
             else:
-                starts = sim.regrow(starts, carries)
+                starts = sim.regrow(starts)
             regrowths += 1
         ok = (codes & FAILURE_MASK) == 0
         if not ok.any():

@@ -350,33 +350,24 @@ class Simulation:
         t0 = jax.device_put(np.zeros((), self.dtype))
         return first_carry(lambda c, p, dt: self.chunk(c, p, dt, one, t0), blank, params, zero_dt)
 
-    def regrow(self, starts: list[Carry], stopped: list[Carry] | None = None) -> list[Carry]:
+    def regrow(self, starts: list[Carry]) -> list[Carry]:
         """The carries ``starts`` with neighbour lists of a larger capacity, built at their
-        positions, to rerun a chunk from its start after an overflow (jax-md's build; on the
+        positions, to rerun a chunk from its start after an overflow on jax-md's build (on the
         cell build one run goes on from where it stopped, `resume`, and a sweep's groups
-        `resume_groups`).
-
-        A sweep's groups share one capacity. With the cell build, ``stopped`` (the carries the
-        overflowed chunk returned: each overflowed member's last good state, and its list,
-        whose error code says whether a row or a cell ran out of room) sizes it
-        (`sized_capacities`); the list is rebuilt at every member's start, and grown by half
-        again while any of them still overflows. Otherwise every row and cell gets half again."""
+        `resume_groups`): every row and cell gets half again (one capacity for a sweep's
+        groups)."""
         if self.members is None:
             (start,) = starts
             nbrs = self.allocate(start.state.x, extra_capacity=max(4, start.nbrs.idx.shape[1] // 2))
             return [dataclasses.replace(start, nbrs=nbrs)]
-        sized = stopped is not None and self.neighbor_fn.sized_by_need
         rows, cells = starts[0].nbrs.idx.shape[-1], int(starts[0].nbrs.cell_list_capacity)
-        if sized:
-            overflowed = []
-            for c in stopped:
-                codes = np.atleast_1d(np.asarray(c.nbrs.error.code))
-                for m in np.flatnonzero(np.atleast_1d(np.asarray(c.status)) & int(StatusFlag.NEIGHBOR_OVERFLOW)):
-                    overflowed.append((self.allocate(np.asarray(c.state.x[m])), int(codes[m])))
-            rows, cells = self.sized_capacities(rows, cells, overflowed)
-        else:
-            rows, cells = rows + max(4, rows // 2), cells + max(2, cells // 2)
-        x0 = starts[0].state.x[0]
+        return self._rebuilt(starts, rows + max(4, rows // 2), cells + max(2, cells // 2))
+
+    def _rebuilt(self, carries: list[Carry], rows: int, cells: int) -> list[Carry]:
+        """A sweep's group ``carries`` with lists of one capacity, at least ``rows`` and
+        ``cells``, built at their positions (one host allocation, then one jitted, vmapped
+        rebuild per group), grown by half again while any of them overflows."""
+        x0 = carries[0].state.x[0]
         half_box = 0.5 * jnp.asarray(self.space.box, dtype=x0.dtype)
         while True:
             if self.neighbor_fn.sized_by_need:
@@ -386,9 +377,9 @@ class Simulation:
                 extra = max(0, rows - template.idx.shape[1])
                 if extra:
                     template = self.allocate(x0, extra_capacity=extra)
-            lists = [_rebuild_program()(template, to_box(self.space, c.state.x), half_box) for c in starts]
+            lists = [_rebuild_program()(template, to_box(self.space, c.state.x), half_box) for c in carries]
             if not any(bool(jnp.any(nb.did_buffer_overflow)) for nb in lists):
-                return [dataclasses.replace(c, nbrs=self.members.shard(nb)) for c, nb in zip(starts, lists)]
+                return [dataclasses.replace(c, nbrs=self.members.shard(nb)) for c, nb in zip(carries, lists)]
             rows = int(1.5 * template.idx.shape[1]) + 1
             cells = int(1.5 * template.cell_list_capacity) + 1
 
@@ -428,16 +419,7 @@ class Simulation:
             else:
                 bases.append(stop), steps_left.append(n)
             pending.append(grew)
-        x0 = bases[0].state.x[0]
-        half_box = 0.5 * jnp.asarray(self.space.box, dtype=x0.dtype)
-        while True:
-            template = self.allocate(x0, at_least=(rows, cells))
-            lists = [_rebuild_program()(template, to_box(self.space, c.state.x), half_box) for c in bases]
-            if not any(bool(jnp.any(nb.did_buffer_overflow)) for nb in lists):
-                carries = [dataclasses.replace(c, nbrs=self.members.shard(nb)) for c, nb in zip(bases, lists)]
-                return carries, steps_left, pending
-            rows = int(1.5 * template.idx.shape[1]) + 1
-            cells = int(1.5 * template.cell_list_capacity) + 1
+        return self._rebuilt(bases, rows, cells), steps_left, pending
 
     def resume(self, stopped: list[Carry]) -> list[Carry]:
         """The carry an overflowed chunk returned (its last good state: positions, velocities,
