@@ -29,8 +29,10 @@ compiled programs. Both give the same list.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import math
+import os
 
 import jax
 import jax.numpy as jnp
@@ -47,6 +49,9 @@ HOST_ENTRIES = 1 << 26
 (particles × 3^d × the fullest cell's count) has at most this many entries."""
 HOST_BLOCK_CANDIDATES = 1 << 20
 """Candidates per block of `host_build`."""
+REUSE_BYTES = 1 << 27
+"""`CellNeighborFns.allocate` keeps its last list up to this size, and hands it out again for
+the same positions and capacities."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -226,15 +231,19 @@ def count_neighbors(grid: CellGrid, x, cell_capacity: int, candidates: int = BLO
     return jnp.max(counts), jnp.max(density)
 
 
-def host_build(grid: CellGrid, x: np.ndarray, cell_capacity: int, candidates: int = HOST_BLOCK_CANDIDATES):
-    """`build` in numpy, on the host, with a slot for every candidate: the list ``[n, 3^d ×
-    cell_capacity]`` of positions ``x`` (box frame; ``cell_capacity`` must hold the fullest
-    cell), the largest number of neighbours of a particle and the largest local number
-    density (as `count_neighbors` gives them).
+def host_build(grid: CellGrid, x: np.ndarray, cell_capacity: int, candidates: int = HOST_BLOCK_CANDIDATES,
+               workers: int | None = None):
+    """`build` in numpy, on the host, with a slot for every candidate: ``(rows_of, most,
+    density)`` for positions ``x`` (box frame; ``cell_capacity`` must hold the fullest cell),
+    with ``most`` the largest number of neighbours of a particle and ``density`` the largest
+    local number density (as `count_neighbors` gives them); ``rows_of(capacity)`` is the list
+    ``[n, capacity]`` for a capacity of at least ``most``.
 
     The candidates and the distances are those of `build`, in the positions' dtype and in the
     same order (cells by the stencil, a cell's particles by index), so a row's pairs come in
-    the order `build` packs them: cut to a capacity that holds them, this is `build`'s list.
+    the order `build` packs them: padded to a capacity that holds them, this is `build`'s list.
+    The blocks of rows run on ``workers`` threads (numpy releases the interpreter lock in its
+    array loops; the default is one per available core).
     """
     x = np.asarray(x)
     n, d = x.shape
@@ -243,18 +252,36 @@ def host_build(grid: CellGrid, x: np.ndarray, cell_capacity: int, candidates: in
     order = np.argsort(cid, kind="stable").astype(np.int32)  # jnp.argsort's order
     table = _cell_table(order, np.bincount(cid, minlength=grid.count), cell_capacity, n, np, _host_take)
     x_pad = np.concatenate([x, np.zeros((1, d), x.dtype)])
-    wide = np.full((n, len(grid.offsets()) * cell_capacity), n, np.int32)
-    most, density = 0, 0.0
-    block = max(1, candidates // wide.shape[1])
-    for lo in range(0, n, block):
+    block = max(1, candidates // (len(grid.offsets()) * cell_capacity))
+
+    def one(lo):
         rows = np.arange(lo, min(lo + block, n), dtype=np.int32)
         cand, mask, r2 = _row_candidates(grid, rows, x[rows], ci[rows], x_pad, table, n, np, _host_take)
+        counts = mask.sum(axis=1)
+        width = int(counts.max())
+        packed = np.full((len(rows), width), n, np.int32)
         at, col = np.nonzero(mask)  # row-major: each row's pairs in the candidates' order
-        wide[rows[at], (np.cumsum(mask, axis=1) - 1)[at, col]] = cand[at, col]
-        if len(rows):
-            most = max(most, int(mask.sum(axis=1).max()))
-            density = max(density, float(_density_of_rows(grid, mask, r2, np)))
-    return wide, most, density
+        packed[at, (np.cumsum(mask, axis=1) - 1)[at, col]] = cand[at, col]
+        return lo, packed, width, float(_density_of_rows(grid, mask, r2, np))
+
+    starts = range(0, n, block)
+    if workers is None:
+        workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if workers > 1 and len(starts) > 1:
+        with concurrent.futures.ThreadPoolExecutor(min(workers, len(starts))) as pool:
+            pieces = list(pool.map(one, starts))
+    else:
+        pieces = [one(lo) for lo in starts]
+    most = max((p[2] for p in pieces), default=0)
+    density = max((p[3] for p in pieces), default=0.0)
+
+    def rows_of(capacity: int) -> np.ndarray:
+        out = np.full((n, capacity), n, np.int32)
+        for lo, packed, width, _ in pieces:
+            out[lo:lo + len(packed), :width] = packed
+        return out
+
+    return rows_of, most, density
 
 
 def _capacity(measured: int, expected: float, multiplier: float, extra: int) -> int:
@@ -330,6 +357,7 @@ class CellNeighborFns:
         self.capacity_multiplier = capacity_multiplier
         self.candidates = candidates
         self.host_entries = host_entries
+        self._last = None  # (positions, capacities asked for, list) of the last allocation
         self._count = jax.jit(lambda x, c: count_neighbors(grid, x, c, candidates), static_argnums=1)
         self._build = jax.jit(lambda x, c, k: build(grid, x, c, k, candidates), static_argnums=(1, 2))
 
@@ -341,15 +369,30 @@ class CellNeighborFns:
         Where the widest list fits ``host_entries``, `host_build` builds it on the host (every
         candidate of the fullest cells has a slot) and measures the occupancy, and the rows
         are cut to the capacity: nothing is compiled. Else one compiled program measures and
-        a second builds."""
+        a second builds.
+
+        The last list (up to `REUSE_BYTES`) is kept with a copy of its positions: an
+        allocation at equal positions with the same capacities asked for returns it instead
+        of building it again (a script that runs one scene with new `Params` pays the build
+        once)."""
         x_host = np.asarray(x)
+        asked = (int(extra_capacity), int(at_least[0]), int(at_least[1]))
+        last = self._last
+        if (last is not None and last[1] == asked and last[0].shape == x_host.shape
+                and last[0].dtype == x_host.dtype and np.array_equal(last[0], x_host)):
+            return last[2]
+        nbrs = self._allocate(x, x_host, extra_capacity, at_least)
+        self._last = (x_host.copy(), asked, nbrs) if nbrs.idx.nbytes <= REUSE_BYTES else None
+        return nbrs
+
+    def _allocate(self, x, x_host, extra_capacity, at_least):
         n = x_host.shape[0]
         cid = self.grid.linear(self.grid.cell_of(x_host, np), np)
         most_in_cell = max(1, int(np.bincount(cid, minlength=self.grid.count).max()) if n else 0)
         widest = len(self.grid.offsets()) * most_in_cell
         on_host = n * widest <= self.host_entries
         if on_host:
-            wide, most, density = host_build(self.grid, x_host, most_in_cell)
+            rows_of, most, density = host_build(self.grid, x_host, most_in_cell)
         else:
             x = jnp.asarray(x)
             most, density = self._count(x, most_in_cell)
@@ -366,9 +409,7 @@ class CellNeighborFns:
         # No row holds more than ``most`` <= ``capacity`` pairs and no cell more than
         # ``most_in_cell`` <= ``cell_capacity`` particles: the cut loses none and nothing
         # overflowed.
-        idx = np.full((n, capacity), n, np.int32)
-        kept = min(capacity, widest)
-        idx[:, :kept] = wide[:, :kept]
+        idx = rows_of(capacity)
         x = x if isinstance(x, jax.Array) else jax.device_put(x_host)
         return self._list(jax.device_put(idx), x, jax.device_put(np.zeros((), np.uint8)), cell_capacity, capacity)
 

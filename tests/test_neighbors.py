@@ -11,7 +11,7 @@ import pytest
 
 import jaxsph as js
 from jaxsph._jax_md import partition
-from jaxsph.cell_list import CellGrid, CellNeighborFns
+from jaxsph.cell_list import CellGrid, CellNeighborFns, host_build
 from jaxsph.neighbors import make_neighbor_fn, make_space, to_box
 
 
@@ -108,6 +108,51 @@ def test_allocation_on_the_host_equals_measuring_then_building(case):
     assert (one.idx.shape, one.cell_list_capacity) == (two.idx.shape, two.cell_list_capacity)
     np.testing.assert_array_equal(one.idx, two.idx)
     assert int(one.error.code) == int(two.error.code) == 0
+
+
+def test_the_host_build_gives_one_list_in_one_block_or_many_on_one_thread_or_two():
+    """The host build's blocks of rows and its threads change nothing: one block, and blocks
+    of about 64 rows on one thread and on two, give the same rows, largest count and density."""
+    domain, dx = CASES["walled 2D"]
+    h = 2.0 * dx
+    sp = make_space(domain, 1.3 * h, np.float32)
+    xb = np.asarray(to_box(sp, jnp.asarray(_cloud(np.asarray(domain.lower), np.asarray(domain.upper), dx, seed=3),
+                                           np.float32)))
+    grid = CellGrid.make(sp.box, domain.periodic, 1.3 * h)
+    cell = int(np.bincount(grid.linear(grid.cell_of(xb, np), np), minlength=grid.count).max())
+    runs = [host_build(grid, xb, cell, candidates, workers=workers)
+            for candidates, workers in ((1 << 30, 1), (64 * 9 * cell, 1), (64 * 9 * cell, 2))]
+    (rows_of, most, density), others = runs[0], runs[1:]
+    assert len(xb) > 4 * 64 and most > 0
+    for other_rows_of, other_most, other_density in others:
+        assert (other_most, other_density) == (most, density)
+        np.testing.assert_array_equal(other_rows_of(most + 2), rows_of(most + 2))
+    assert np.all(rows_of(most + 2)[:, most:] == len(xb))  # the slots beyond the fullest row are empty
+
+
+def test_an_allocation_at_the_same_positions_hands_out_the_last_list_again():
+    """Allocating again at equal positions with the same capacities asked for returns the
+    last list itself; other positions or other capacities build a new one, equal to a fresh
+    build."""
+    domain, dx = CASES["periodic 2D"]
+    h = 2.0 * dx
+    skin = 0.3 * h
+    sp = make_space(domain, h + skin, np.float32)
+    x = _cloud(np.asarray(domain.lower), np.asarray(domain.upper), dx, seed=5)
+    x = np.mod(x, 1.0).astype(np.float32)
+    grid = CellGrid.make(sp.box, domain.periodic, h + skin)
+    fns = CellNeighborFns(sp.displacement, grid, skin, 1.25)
+    first = fns.allocate(to_box(sp, x))
+    assert fns.allocate(to_box(sp, x.copy())) is first
+    moved = x.copy()
+    moved[0, 0] = np.float32(moved[0, 0] + 0.1 * dx)
+    other = fns.allocate(to_box(sp, moved))
+    assert other is not first
+    fresh = CellNeighborFns(sp.displacement, grid, skin, 1.25).allocate(to_box(sp, moved))
+    np.testing.assert_array_equal(other.idx, fresh.idx)
+    wider = fns.allocate(to_box(sp, moved), at_least=(other.idx.shape[1] + 4, 0))
+    assert wider is not other and wider.idx.shape[1] == other.idx.shape[1] + 4
+    assert fns.allocate(to_box(sp, moved), at_least=(other.idx.shape[1] + 4, 0)) is wider
 
 
 def test_allocation_on_the_host_compiles_nothing():
