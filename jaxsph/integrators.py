@@ -13,7 +13,9 @@ Both integrators evaluate the right-hand side once per step.
   time-reversible for conservative forces; a_{n+1} is carried to the next step. Treating ρ
   as a position-like variable matters: kicking ρ with a rate from the previous step, like a
   velocity, makes acoustic waves gain energy every step. With a transport velocity
-  (Adami, Hu & Adams 2013) the drift uses ṽ_{n+½} = v_{n+½} + ½dt δa_n instead of v_{n+½}.
+  (Adami, Hu & Adams 2013) the drift uses ṽ_{n+½} = v_{n+½} + ½dt δa_n instead of v_{n+½},
+  and with particle shifting v_{n+½} plus the shift; ρ̇ takes that velocity, or v_{n+½}
+  with ``Model(density_velocity="fluid")``.
 
 Only fluid particles move; walls keep their (prescribed) velocity and stay in place.
 The step checks the new state and, on the first failure, keeps the old one (see `status`).

@@ -21,6 +21,7 @@ from jaxsph.errors import ConfigError
 from jaxsph.kinds import FLUID, PAD, WALL, kind_block
 
 __all__ = [
+    "DENSITY_VELOCITIES",
     "EOS_CHOICES",
     "FLUID",
     "INTEGRATORS",
@@ -38,6 +39,7 @@ __all__ = [
 EOS_CHOICES = ("ideal_gas", "linear", "tait")
 INTEGRATORS = ("leapfrog", "symplectic_euler")
 TIME_STEPS = ("initial", "adaptive")
+DENSITY_VELOCITIES = ("moving", "fluid")
 KERNEL_CHOICES = ("cubic_spline", "wendland_c2", "quintic_spline")
 
 
@@ -91,6 +93,15 @@ class Model:
         (`density.delta_plus_gradient`); no coefficient to set. ``"fickian"`` (or True):
         Lind et al. (2012), δr = −A (h/2) |v| dt ∇C, A = ``Params.shift_coefficient``, with
         the particle's own speed and no free-surface treatment. False: no shifting.
+      density_velocity: the velocity of a continuity density's rate where the particles move
+        with a drift correction (shifting or the transport velocity). ``"moving"``: the one
+        they move with, so that each particle's density follows its own spacing, the shift's
+        divergence included; needed where shifting moves a free surface (an inviscid
+        oscillating drop's period came out 13 % long without it). ``"fluid"``: the fluid
+        velocity, as in δ⁺-SPH (Sun et al. 2017), where the shift re-samples the flow and
+        compresses nothing; counting the shift's divergence made an inviscid Taylor–Green
+        vortex gain 2 % of its kinetic energy by t = 0.15 and slowed its viscous decay.
+        Without a drift correction the two are the same.
       walls: ``"none"`` (wall particles, if any, act as plain fixed particles), or the
         generalized wall condition of Adami, Hu & Adams (2012) with ``"no_slip"`` or
         ``"free_slip"``: each wall particle takes the pressure extrapolated from its fluid
@@ -134,6 +145,7 @@ class Model:
     surface_tension: str = "none"
     time_step: str = "adaptive"
     artificial_viscosity: str = "none"
+    density_velocity: str = "moving"
 
     def __post_init__(self):
         # Model is static (never a pytree), so host-side validation here is safe.
@@ -146,6 +158,8 @@ class Model:
         object.__setattr__(self, "integrator", _choice("integrator", self.integrator, INTEGRATORS))
         object.__setattr__(self, "time_step", _choice("time_step", self.time_step, TIME_STEPS))
         object.__setattr__(self, "walls", _choice("walls", self.walls, terms.WALLS))
+        object.__setattr__(self, "density_velocity", _choice("density_velocity", self.density_velocity,
+                                                             DENSITY_VELOCITIES))
         object.__setattr__(
             self, "surface_tension", _choice("surface_tension", self.surface_tension, terms.SURFACE_TENSION)
         )

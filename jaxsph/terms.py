@@ -136,7 +136,9 @@ class Registry(dict):
 @dataclasses.dataclass(frozen=True)
 class DensityMethod:
     """How ρ is obtained: ``summation(ctx) -> ρ [n]`` over all rows, or the continuity
-    ``rate(ctx) -> dρ/dt [rows]`` over the rows of ``ctx.block`` (with ``ctx.v_move``)."""
+    ``rate(ctx) -> dρ/dt [rows]`` over the rows of ``ctx.block``, with the velocity
+    ``Model.density_velocity`` names: the one the particles move with (``ctx.v_move``) or
+    the fluid's (``ctx.v``)."""
 
     summation: Callable | None = None
     rate: Callable | None = None
@@ -224,14 +226,19 @@ def _summation(ctx):
     return density_lib.density_summation(ctx.all.pairs, ctx.m, ctx.kernel, ctx.params.h, ctx.all.w)
 
 
+def _density_velocity(ctx):
+    """The velocity of the continuity rate (``Model.density_velocity``)."""
+    return ctx.v if ctx.model.density_velocity == "fluid" else ctx.v_move
+
+
 def _continuity(ctx):
     b = ctx.block
-    return density_lib.continuity_rate(b.pairs, b.grad_w, ctx.m, ctx.v_move)
+    return density_lib.continuity_rate(b.pairs, b.grad_w, ctx.m, _density_velocity(ctx))
 
 
 def _continuity_divergence(ctx):
     b = ctx.block
-    return density_lib.continuity_divergence_rate(b.pairs, b.grad_w, ctx.m, ctx.rho, ctx.v_move)
+    return density_lib.continuity_divergence_rate(b.pairs, b.grad_w, ctx.m, ctx.rho, _density_velocity(ctx))
 
 
 def _monaghan(ctx):

@@ -240,10 +240,47 @@ def test_default_taylor_green_beats_edac_over_the_whole_run(taylor_green_default
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="the δ⁺-SPH default reaches L∞ 0.030 (L1 0.029) at nx = 50")
 def test_default_taylor_green_meets_the_low_noise_target(taylor_green_default_nx50):
+    """nx = 50: L∞ of the max-speed decay ≤ 0.02 and L1 of |v| ≤ 0.03 over the whole run."""
     linf, l1 = _decay_errors(taylor_green_default_nx50)
+    print(f"Taylor-Green nx = 50 over the run: L-inf {linf:.4f}, L1 {l1:.4f}")
     assert linf <= 0.02 and l1 <= 0.03
+
+
+def test_shifting_adds_no_kinetic_energy_to_an_inviscid_vortex():
+    """Without viscosity the Taylor–Green vortex keeps its kinetic energy; the scheme's δ-SPH
+    diffusion may only take some away. Counting the δ⁺ shift's divergence as a compression
+    of the density made the vortex gain 2 % by t = 0.15 at nx = 50."""
+    scene = js.scenes.taylor_green(nx=50)
+    scene = scene.replace(params=scene.params.replace(nu=0.0))
+    res = js.simulate(scene, t_end=0.15, n_frames=2)
+    ratio = float(np.mean(np.sum(np.asarray(res.frames.v[-1], float) ** 2, axis=1))) / 0.5
+    print(f"inviscid Taylor-Green, E(0.15)/E(0) = {ratio:.5f}")
+    assert 0.98 < ratio <= 1.0
+
+
+def test_the_density_rate_takes_the_velocity_the_model_names():
+    """``density_velocity="fluid"`` (the Taylor–Green default): the continuity rate is the
+    fluid velocity's whatever the particles move with; ``"moving"``: the shift's divergence
+    enters it. An unknown option is refused."""
+    scene = js.scenes.taylor_green(nx=16)
+    rates = {}
+    for name in ("fluid", "moving"):
+        sim = js.make_simulation(scene.replace(model=scene.model.replace(density_velocity=name)))
+        state, params = sim.prepare(scene.state, scene.params)
+        nbrs = sim.allocate(state.x)
+        args = (state.x, state.v, state.rho, state.m, state.kind, nbrs.idx, params)
+        spread = 0.3 * jnp.sin(2 * np.pi * state.x)  # a shift with a divergence
+        rates[name] = [np.asarray(sim.rhs(*args, 0.0, v_move).drho) for v_move in (None, state.v + spread)]
+    assert scene.model.density_velocity == "fluid"
+    still, shifted = rates["fluid"]
+    np.testing.assert_array_equal(shifted, still)
+    assert float(np.max(np.abs(still))) > 0
+    np.testing.assert_array_equal(rates["moving"][0], still)
+    assert float(np.max(np.abs(rates["moving"][1] - still))) > 0.1 * float(np.max(np.abs(still)))
+    with pytest.raises(js.ConfigError, match=r"Model.density_velocity: unknown option 'lagrangian'; valid options "
+                                             r"are \['moving', 'fluid'\]"):
+        js.Model(density_velocity="lagrangian")
 
 
 @pytest.fixture(scope="module")
@@ -270,15 +307,16 @@ def test_taylor_green_velocity_error_converges(taylor_green_default_ladder):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="at nx = 100 the δ⁺-SPH default reaches L∞ 0.016 (L1 0.009)")
 def test_default_taylor_green_meets_the_low_noise_target_at_nx100(taylor_green_default_ladder):
+    """nx = 100: L∞ ≤ 0.01 and L1 ≤ 0.02 over the whole run."""
     linf, l1 = _decay_errors(taylor_green_default_ladder[100])
+    print(f"Taylor-Green nx = 100 over the run: L-inf {linf:.4f}, L1 {l1:.4f}")
     assert linf <= 0.01 and l1 <= 0.02
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="the velocity L2 at t = 1 falls at an observed order of 0.66 (0.042, 0.027, "
-                                       "0.017 at nx = 25, 50, 100)")
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="the velocity L2 at t = 1 falls at an observed order of 1.30 (0.030, 0.0083, "
+                                       "0.0050 at nx = 25, 50, 100)")
 def test_default_taylor_green_velocity_error_falls_at_order_one_and_a_half(taylor_green_default_ladder):
     errors = []
     for nx, res in sorted(taylor_green_default_ladder.items()):

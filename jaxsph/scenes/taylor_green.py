@@ -82,8 +82,9 @@ def taylor_green(
       reynolds: Re = U L/ν.
       dim: 2, or 3 for the 2D field extruded along z.
       model: the `Model`. The default is δ⁺-SPH (Sun et al. 2017): Wendland C2 with
-        h = 4·dx, continuity density with δ-SPH diffusion, linear EOS, Morris viscosity,
-        leapfrog and the δ⁺ particle shifting. Without shifting the particles follow the
+        h = 4·dx, continuity density with δ-SPH diffusion and the fluid velocity's rate
+        (``density_velocity="fluid"``), linear EOS, Morris viscosity, leapfrog and the δ⁺
+        particle shifting. Without shifting the particles follow the
         Lagrangian lattice, which the stagnation points stretch by e^{2πt}; its kernel sums
         then err by 10 % at t = 0.1 and the flow turns to noise (see docs/architecture.md).
       c0: artificial sound speed (10 U keeps density variations near 1 %).
@@ -106,7 +107,7 @@ def taylor_green(
         raise ConfigError(f"taylor_green: dim must be 2 or 3, got {dim!r}")
     model = model or Model(
         dim=dim, kernel="wendland_c2", density="continuity", eos="linear", viscosity="morris",
-        density_diffusion=True, particle_shifting="delta_plus",
+        density_diffusion=True, particle_shifting="delta_plus", density_velocity="fluid",
     )
     if model.dim != dim:
         raise ConfigError(f"taylor_green: model.dim = {model.dim} but dim = {dim}")
