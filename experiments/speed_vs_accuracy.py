@@ -39,11 +39,13 @@ RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
 
 def _tgv(n, kernel="wendland_c2", h_over_dx=3.0, density="continuity", diffusion=True, shifting="delta_plus",
-         viscosity="morris", integrator="leapfrog", time_step="adaptive", dtype=np.float32):
+         viscosity="morris", integrator="leapfrog", time_step="adaptive", dtype=np.float32,
+         density_velocity="moving"):
     # Particle shifting needs the leapfrog's half-step velocity; symplectic Euler runs without it.
     model = js.Model(kernel=kernel, density=density, eos="linear", viscosity=viscosity, integrator=integrator,
                      density_diffusion=diffusion and density != "summation",
-                     particle_shifting=shifting if integrator == "leapfrog" else False, time_step=time_step)
+                     particle_shifting=shifting if integrator == "leapfrog" else False, time_step=time_step,
+                     density_velocity=density_velocity)
     return js.scenes.taylor_green(nx=n, reynolds=100.0, model=model, h_over_dx=h_over_dx, dtype=dtype)
 
 
@@ -65,6 +67,7 @@ def _dam(n, kernel="wendland_c2", h_over_dx=3.0, density="continuity", diffusion
 VARIANTS = {
     "taylor_green": {
         "reference (delta+-SPH: Wendland C2 h=3dx, continuity + delta-SPH, delta+ shifting, Morris, adaptive dt, f32)": {},
+        "density rate of the fluid velocity (as the scene's default)": dict(density_velocity="fluid"),
         "Fickian shifting (A = 2)": dict(shifting="fickian"),
         "summation density": dict(density="summation", diffusion=False),
         "no shifting": dict(shifting=False),

@@ -283,6 +283,23 @@ def test_the_density_rate_takes_the_velocity_the_model_names():
         js.Model(density_velocity="lagrangian")
 
 
+@pytest.mark.slow
+def test_a_jittered_taylor_green_start_runs_alike_in_float32_and_float64():
+    """From a lattice jittered by ±0.01 dx both precisions meet the low-noise target at nx = 50
+    and agree: the run no longer rests on float32's rounding to seed its disorder."""
+    errors = {}
+    for dtype in (np.float32, np.float64):
+        res = js.simulate(js.scenes.taylor_green(nx=50, jitter=0.01, dtype=dtype), t_end=1.0, n_frames=21)
+        errors[dtype] = _decay_errors(res)
+    print(f"jittered Taylor-Green nx = 50 (L-inf, L1): float32 {errors[np.float32]}, float64 {errors[np.float64]}")
+    for linf, l1 in errors.values():
+        assert linf <= 0.02 and l1 <= 0.03
+    (a, b), (c, d) = errors.values()
+    assert abs(a - c) <= 0.1 * max(a, c) and abs(b - d) <= 0.1 * max(b, d)
+    with pytest.raises(js.ConfigError, match=r"taylor_green: jitter must be in \[0, 1\) and finite, got 1.0"):
+        js.scenes.taylor_green(jitter=1.0)
+
+
 @pytest.fixture(scope="module")
 def taylor_green_default_ladder(taylor_green_default_nx50):
     """The default model at nx = 25, 50 and 100, 21 frames to t = 1 (nx = 50 shared)."""

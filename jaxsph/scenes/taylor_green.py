@@ -63,7 +63,8 @@ def velocity_error(x, v, t, reynolds):
     return float(np.sqrt(np.sum((np.asarray(v) - exact) ** 2) / np.sum(exact**2)))
 
 
-@checked(counts={"nx": 4}, positive=("reynolds", "c0", "h_over_dx"), nonnegative=("shift_coefficient",))
+@checked(counts={"nx": 4}, positive=("reynolds", "c0", "h_over_dx"), nonnegative=("shift_coefficient",),
+         fractions=("jitter",))
 def taylor_green(
     nx: int = 50,
     reynolds: float = 100.0,
@@ -73,6 +74,7 @@ def taylor_green(
     c0: float = 10.0,
     h_over_dx: float = 4.0,
     shift_coefficient: float = 2.0,
+    jitter: float = 0.0,
     dtype=np.float32,
 ) -> Scene:
     """Periodic Taylor–Green vortex on an ``nx``^dim lattice (U = L = ρ0 = 1).
@@ -90,6 +92,12 @@ def taylor_green(
       c0: artificial sound speed (10 U keeps density variations near 1 %).
       h_over_dx: support radius in units of dx.
       shift_coefficient: A of the Fickian particle shifting (``particle_shifting="fickian"``).
+      jitter: displace every particle of the lattice by up to ± ``jitter``·dx along each axis
+        (uniform, a fixed seed), with the exact velocity and pressure at the displaced
+        positions. A perfect lattice gives the δ⁺ shift nothing to act on: in float32 the
+        rounding of the positions seeds the disorder it evens out, in float64 the lattice stays
+        regular until it collapses at the stagnation points; 0.01 gives both precisions the
+        same run.
       dtype: working dtype of the positions (float32 is the fast default).
 
     Returns:
@@ -97,7 +105,7 @@ def taylor_green(
       ``velocity_error(x, v, t)``, ``dx``, ``reynolds``.
 
     Raises:
-      ConfigError: nx < 4, reynolds <= 0, dim not 2 or 3.
+      ConfigError: nx < 4, reynolds <= 0, dim not 2 or 3, jitter outside [0, 1).
     """
     if int(nx) != nx or nx < 4:
         raise ConfigError(f"taylor_green: nx must be an integer >= 4, got {nx!r}")
@@ -114,6 +122,8 @@ def taylor_green(
     dx = 1.0 / nx
     rho0 = 1.0
     x = lattice(np.zeros(dim), np.ones(dim), dx)
+    if jitter > 0:
+        x = np.mod(x + np.random.default_rng(0).uniform(-jitter, jitter, x.shape) * dx, 1.0)
     v = taylor_green_velocity(x, 0.0, reynolds)
     params = Params(
         h=h_over_dx * dx, rho0=rho0, stiffness=eos_lib.stiffness_for_sound_speed(model.eos, c0, rho0),
