@@ -67,7 +67,9 @@ def _dam(n, kernel="wendland_c2", h_over_dx=3.0, density="continuity", diffusion
 VARIANTS = {
     "taylor_green": {
         "reference (delta+-SPH: Wendland C2 h=3dx, continuity + delta-SPH, delta+ shifting, Morris, adaptive dt, f32)": {},
-        "density rate of the fluid velocity (as the scene's default)": dict(density_velocity="fluid"),
+        "density rate of the fluid velocity (the scene's default)": dict(density_velocity="fluid"),
+        "fluid-velocity density rate, normalised Morris": dict(
+            density_velocity="fluid", viscosity="morris_normalised"),
         "Fickian shifting (A = 2)": dict(shifting="fickian"),
         "summation density": dict(density="summation", diffusion=False),
         "no shifting": dict(shifting=False),

@@ -17,6 +17,8 @@ radius throughout, also inside μ_ab (as in the seed).
 - ``morris``:     Σ_b m_b ν (ρ_a + ρ_b)/(ρ_a ρ_b) · (x_ab·∇_a W_ab)/(r² + εh²) · v_ab
   (Morris, Fox & Zhu 1997, eq. 8, with μ = ρν): a physical kinematic viscosity ν built on
   ∇W/r, which has one sign, instead of ∇²W.
+- ``morris_normalised``: Morris's form divided by its own value on |x − x_a|²/(2d) (a
+  particle's N_a), exact on that field on any particle set.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ __all__ = [
     "monaghan_viscosity",
     "morris_pairs",
     "morris_viscosity",
+    "normalised_morris_pairs",
     "pressure_acceleration",
     "pressure_pairs",
     "simplified_pairs",
@@ -153,6 +156,23 @@ def morris_pairs(pairs, f_ab, m, rho, v, params):
     r2 = pairs.r**2
     coef = gather(m, pairs.idx) * (own(inv, pairs)[:, None] + gather(inv, pairs.idx)) * f_ab * r2 / (r2 + params.eps * h * h)
     return pair_difference(v, pairs) * (params.nu * coef)
+
+
+def normalised_morris_pairs(pairs, f_ab, m, rho, v, params):
+    """Pair terms (a `PairVec`) of the Morris viscosity divided, row by row, by its own value
+    on the quadratic field |x − x_a|²/(2d), whose Laplacian is 1:
+    N_a = −(1/d) Σ_b m_b ½(1/ρ_a + 1/ρ_b) f_ab r²·r²/(r² + εh²), 1 on a full support in the
+    continuum limit but not on a disordered particle set, where Morris's form then dissipates
+    too little or too much; divided by it, the operator is exact on that field for every
+    particle. The pair forces are no longer antisymmetric, so linear momentum is not
+    conserved to rounding."""
+    h = params.h
+    inv = 1.0 / rho
+    r2 = pairs.r**2
+    coef = gather(m, pairs.idx) * (own(inv, pairs)[:, None] + gather(inv, pairs.idx)) * f_ab * r2 / (r2 + params.eps * h * h)
+    norm = -0.5 * jnp.sum(coef * r2, axis=1, keepdims=True) / pairs.dx.dim
+    tiny = jnp.finfo(norm.dtype).tiny
+    return pair_difference(v, pairs) * (params.nu * coef / jnp.where(norm > tiny, norm, 1.0))
 
 
 def morris_viscosity(pairs, f_ab, m, rho, v, params):

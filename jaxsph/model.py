@@ -73,7 +73,9 @@ class Model:
       eos: ``"ideal_gas"`` (p = kρ), ``"linear"`` (p = k(ρ − ρ0)) or ``"tait"``
         (p = k1((ρ/ρ0)^k2 − 1)); k, k1 = ``Params.stiffness``, k2 = ``Params.exponent``.
       viscosity: ``"none"``, ``"monaghan"`` (α–β with μ_ab), ``"simplified"`` (α with c_s),
-        ``"laplacian"`` (ν Σ m_b/ρ_b v_ba ∇²W_ab) or ``"morris"`` (Morris, Fox & Zhu 1997).
+        ``"laplacian"`` (ν Σ m_b/ρ_b v_ba ∇²W_ab), ``"morris"`` (Morris, Fox & Zhu 1997) or
+        ``"morris_normalised"`` (Morris's form divided by its value on |x − x_a|²/(2d), exact
+        there on any particle set; not momentum-conserving to rounding).
       artificial_viscosity: the scheme's own stabilisation, added to ``viscosity``:
         ``"none"``, ``"monaghan"`` or ``"simplified"`` (``Params.alpha``, ``beta``). The
         physical viscosity (``viscosity="morris"``, ``Params.nu``) and the stabilisation are
@@ -240,7 +242,7 @@ class Params:
         largest speed the flow is expected to reach); 0 takes the largest particle speed of
         each step instead, which is not differentiable where two particles tie for it.
       alpha, beta: artificial-viscosity coefficients (``monaghan``, ``simplified``).
-      nu: kinematic viscosity ν (m²/s) for ``morris`` and ``laplacian``.
+      nu: kinematic viscosity ν (m²/s) for ``morris``, ``morris_normalised`` and ``laplacian``.
       eps: regulariser ε in r² + ε h².
       gravity: body force per unit mass, ``[dim]`` (m/s²), used when ``Model.gravity``.
       rho_min_ratio, rho_max_ratio: fluid density outside [ratio·rho0] flags DENSITY.

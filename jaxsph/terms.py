@@ -258,6 +258,11 @@ def _morris(ctx):
     return forces.morris_pairs(b.pairs, b.f_ab, ctx.m, ctx.rho, ctx.v_viscous, ctx.params)
 
 
+def _morris_normalised(ctx):
+    b = ctx.block
+    return forces.normalised_morris_pairs(b.pairs, b.f_ab, ctx.m, ctx.rho, ctx.v_viscous, ctx.params)
+
+
 def _laplacian(ctx):
     return forces.laplacian_pairs(ctx.block.pairs, ctx.kernel, ctx.m, ctx.rho, ctx.v_viscous, ctx.params)
 
@@ -335,6 +340,7 @@ VISCOSITY = Registry("VISCOSITY", {
     "simplified": Viscosity(_simplified, row_block=True, row_local=True),
     "laplacian": Viscosity(_laplacian, physical=True, row_block=True, row_local=True),
     "morris": Viscosity(_morris, physical=True, row_block=True, row_local=True),
+    "morris_normalised": Viscosity(_morris_normalised, physical=True, row_block=True, row_local=True),
 })
 
 SURFACE_TENSION = Registry("SURFACE_TENSION", {

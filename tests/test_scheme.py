@@ -247,6 +247,28 @@ def test_default_taylor_green_meets_the_low_noise_target(taylor_green_default_nx
     assert linf <= 0.02 and l1 <= 0.03
 
 
+def test_the_normalised_morris_viscosity_converges_on_a_disordered_particle_set():
+    """On the Taylor–Green field over a lattice jittered by ±0.2 dx, the mean of the viscous
+    term against the exact ν∇²v = −8π²νv: Morris's form keeps a bias of the disorder, the
+    normalised one's error falls at an order above 1 and stays below Morris's."""
+    from jaxsph import forces
+
+    errors = {forces.morris_pairs: [], forces.normalised_morris_pairs: []}
+    for nx in (50, 100):
+        scene = js.scenes.taylor_green(nx=nx, jitter=0.2)
+        sim = js.make_simulation(scene)
+        state, params = sim.prepare(scene.state, scene.params)
+        d = sim.pair_data(state.x)
+        exact = -8 * np.pi**2 * float(params.nu) * np.asarray(state.v, float)
+        for form, found in errors.items():
+            acc = np.asarray(forces.sum_pairs(form(d.pairs, d.f_ab, state.m, state.rho, state.v, params)), float)
+            found.append(abs(1.0 - np.sum(acc * exact) / np.sum(exact * exact)))
+    morris, normalised = errors[forces.morris_pairs], errors[forces.normalised_morris_pairs]
+    print(f"mean viscous error, nx = 50, 100: Morris {morris}, normalised {normalised}")
+    assert normalised[0] < morris[0] and normalised[1] < morris[1]
+    assert np.log2(normalised[0] / normalised[1]) > 1.0 and normalised[1] < 0.004
+
+
 def test_shifting_adds_no_kinetic_energy_to_an_inviscid_vortex():
     """Without viscosity the Taylor–Green vortex keeps its kinetic energy; the scheme's δ-SPH
     diffusion may only take some away. Counting the δ⁺ shift's divergence as a compression
