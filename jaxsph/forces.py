@@ -149,13 +149,17 @@ def laplacian_viscosity(pairs, kernel, m, rho, v, params):
     return sum_pairs(laplacian_pairs(pairs, kernel, m, rho, v, params))
 
 
-def morris_pairs(pairs, f_ab, m, rho, v, params):
-    """Pair terms (a `PairVec`) of the Morris, Fox & Zhu (1997) viscosity."""
+def _morris_coefficients(pairs, f_ab, m, rho, params):
+    """m_b (1/ρ_a + 1/ρ_b) f_ab r²/(r² + εh²) ``[n, k]``, the weight of v_ab in Morris's form."""
     h = params.h
     inv = 1.0 / rho
     r2 = pairs.r**2
-    coef = gather(m, pairs.idx) * (own(inv, pairs)[:, None] + gather(inv, pairs.idx)) * f_ab * r2 / (r2 + params.eps * h * h)
-    return pair_difference(v, pairs) * (params.nu * coef)
+    return gather(m, pairs.idx) * (own(inv, pairs)[:, None] + gather(inv, pairs.idx)) * f_ab * r2 / (r2 + params.eps * h * h)
+
+
+def morris_pairs(pairs, f_ab, m, rho, v, params):
+    """Pair terms (a `PairVec`) of the Morris, Fox & Zhu (1997) viscosity."""
+    return pair_difference(v, pairs) * (params.nu * _morris_coefficients(pairs, f_ab, m, rho, params))
 
 
 def normalised_morris_pairs(pairs, f_ab, m, rho, v, params):
@@ -166,11 +170,8 @@ def normalised_morris_pairs(pairs, f_ab, m, rho, v, params):
     too little or too much; divided by it, the operator is exact on that field for every
     particle. The pair forces are no longer antisymmetric, so linear momentum is not
     conserved to rounding."""
-    h = params.h
-    inv = 1.0 / rho
-    r2 = pairs.r**2
-    coef = gather(m, pairs.idx) * (own(inv, pairs)[:, None] + gather(inv, pairs.idx)) * f_ab * r2 / (r2 + params.eps * h * h)
-    norm = -0.5 * jnp.sum(coef * r2, axis=1, keepdims=True) / pairs.dx.dim
+    coef = _morris_coefficients(pairs, f_ab, m, rho, params)
+    norm = -0.5 * jnp.sum(coef * pairs.r**2, axis=1, keepdims=True) / pairs.dx.dim
     tiny = jnp.finfo(norm.dtype).tiny
     return pair_difference(v, pairs) * (params.nu * coef / jnp.where(norm > tiny, norm, 1.0))
 
