@@ -67,8 +67,8 @@ def _dam(n, kernel="wendland_c2", h_over_dx=3.0, density="continuity", diffusion
 VARIANTS = {
     "taylor_green": {
         "reference (delta+-SPH: Wendland C2 h=3dx, continuity + delta-SPH, delta+ shifting, Morris, adaptive dt, f32)": {},
-        "density rate of the fluid velocity (the scene's default)": dict(density_velocity="fluid"),
-        "fluid-velocity density rate, normalised Morris": dict(
+        "density rate of the fluid velocity": dict(density_velocity="fluid"),
+        "fluid-velocity density rate, normalised Morris (the scene's default)": dict(
             density_velocity="fluid", viscosity="morris_normalised"),
         "Fickian shifting (A = 2)": dict(shifting="fickian"),
         "summation density": dict(density="summation", diffusion=False),
@@ -216,7 +216,8 @@ def main(argv=None):
         path = os.path.join(args.out, f"speed_vs_accuracy_{name}.csv")
         if args.merge and os.path.exists(path):
             with open(path, newline="") as f:
-                kept = [r for r in csv.DictReader(f) if r["variant"] not in variants]
+                # Rows of variants that are rerun now, or no longer defined, are dropped.
+                kept = [r for r in csv.DictReader(f) if r["variant"] not in variants and r["variant"] in VARIANTS[name]]
             for r in kept:
                 r.update(resolution=int(r["resolution"]), particles=int(r["particles"]), error=float(r["error"]),
                          wall_s=float(r["wall_s"]), first_call_overhead_s=float(r["first_call_overhead_s"]))

@@ -17,8 +17,8 @@ radius throughout, also inside μ_ab (as in the seed).
 - ``morris``:     Σ_b m_b ν (ρ_a + ρ_b)/(ρ_a ρ_b) · (x_ab·∇_a W_ab)/(r² + εh²) · v_ab
   (Morris, Fox & Zhu 1997, eq. 8, with μ = ρν): a physical kinematic viscosity ν built on
   ∇W/r, which has one sign, instead of ∇²W.
-- ``morris_normalised``: Morris's form divided by its own value on |x − x_a|²/(2d) (a
-  particle's N_a), exact on that field on any particle set.
+- ``morris_normalised``: Morris's form with each pair divided by ½(N_a + N_b), N_a its own
+  value at particle a on |x − x_a|²/(2d) (`morris_normaliser`); momentum-conserving.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ __all__ = [
     "monaghan_pairs",
     "monaghan_viscosity",
     "morris_pairs",
+    "morris_normaliser",
     "morris_viscosity",
     "normalised_morris_pairs",
     "pressure_acceleration",
@@ -162,18 +163,25 @@ def morris_pairs(pairs, f_ab, m, rho, v, params):
     return pair_difference(v, pairs) * (params.nu * _morris_coefficients(pairs, f_ab, m, rho, params))
 
 
-def normalised_morris_pairs(pairs, f_ab, m, rho, v, params):
-    """Pair terms (a `PairVec`) of the Morris viscosity divided, row by row, by its own value
-    on the quadratic field |x − x_a|²/(2d), whose Laplacian is 1:
-    N_a = −(1/d) Σ_b m_b ½(1/ρ_a + 1/ρ_b) f_ab r²·r²/(r² + εh²), 1 on a full support in the
-    continuum limit but not on a disordered particle set, where Morris's form then dissipates
-    too little or too much; divided by it, the operator is exact on that field for every
-    particle. The pair forces are no longer antisymmetric, so linear momentum is not
-    conserved to rounding."""
+def morris_normaliser(pairs, f_ab, m, rho, params):
+    """N_a ``[rows]``, Morris's form applied to the quadratic field |x − x_a|²/(2d), whose
+    Laplacian is 1: N_a = −(1/d) Σ_b m_b ½(1/ρ_a + 1/ρ_b) f_ab r²·r²/(r² + εh²). It is 1 on a
+    full support in the continuum limit but not on a disordered particle set, where Morris's
+    form then dissipates too little or too much. Rows without neighbours get 1."""
     coef = _morris_coefficients(pairs, f_ab, m, rho, params)
-    norm = -0.5 * jnp.sum(coef * pairs.r**2, axis=1, keepdims=True) / pairs.dx.dim
-    tiny = jnp.finfo(norm.dtype).tiny
-    return pair_difference(v, pairs) * (params.nu * coef / jnp.where(norm > tiny, norm, 1.0))
+    norm = -0.5 * jnp.sum(coef * pairs.r**2, axis=1) / pairs.dx.dim
+    return jnp.where(norm > jnp.finfo(norm.dtype).tiny, norm, 1.0)
+
+
+def normalised_morris_pairs(pairs, f_ab, m, rho, v, params, norm):
+    """Pair terms (a `PairVec`) of the Morris viscosity with each pair's weight divided by
+    ½(N_a + N_b), ``norm`` = `morris_normaliser` ``[n]`` of every particle. The divisor is
+    symmetric in a and b, so m_a times a's pair force is minus m_b times b's and linear
+    momentum is conserved to rounding, as with Morris's form; on a disordered set the operator's error on a smooth
+    field falls with resolution where Morris's keeps a bias of the disorder."""
+    coef = _morris_coefficients(pairs, f_ab, m, rho, params)
+    n_ab = 0.5 * (own(norm, pairs)[:, None] + gather(norm, pairs.idx))
+    return pair_difference(v, pairs) * (params.nu * coef / n_ab)
 
 
 def morris_viscosity(pairs, f_ab, m, rho, v, params):

@@ -74,8 +74,8 @@ class Model:
         (p = k1((ρ/ρ0)^k2 − 1)); k, k1 = ``Params.stiffness``, k2 = ``Params.exponent``.
       viscosity: ``"none"``, ``"monaghan"`` (α–β with μ_ab), ``"simplified"`` (α with c_s),
         ``"laplacian"`` (ν Σ m_b/ρ_b v_ba ∇²W_ab), ``"morris"`` (Morris, Fox & Zhu 1997) or
-        ``"morris_normalised"`` (Morris's form divided by its value on |x − x_a|²/(2d), exact
-        there on any particle set; not momentum-conserving to rounding).
+        ``"morris_normalised"`` (Morris's form, each pair divided by ½(N_a + N_b), N_a its
+        value at a on |x − x_a|²/(2d); momentum-conserving, the Taylor–Green scene's).
       artificial_viscosity: the scheme's own stabilisation, added to ``viscosity``:
         ``"none"``, ``"monaghan"`` or ``"simplified"`` (``Params.alpha``, ``beta``). The
         physical viscosity (``viscosity="morris"``, ``Params.nu``) and the stabilisation are

@@ -13,6 +13,7 @@ the model names (`jaxsph.terms`); terms the model leaves out are not traced at a
     ρ_a     = Σ m_b W_ab                                        (summation), or
     ρ_a    ← ρ_a + rho_dt · (dρ_a/dt(x, v) + [δ-SPH diffusion])    (continuity forms)
     p_a     = EOS(ρ_a);  [walls: ρ_w, p_w, ghost velocity from the fluid (`jaxsph.walls`)]
+              [the viscosity's per-particle values, `terms.Viscosity.prepare`]
 
 Under the continuity forms the density rate and the forces share one pass over the pairs:
 with ``rho_dt`` > 0 the density is first advanced by rho_dt with the rate at (x, v) and the
@@ -222,6 +223,8 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
                                                       terms.walls.ghost_velocity), span)
             rho, p, v_visc = place(wv.rho, span, rho), place(wv.p, span, p), place(wv.v_viscous, span, v)
         ctx = ctx.replace(rho=rho, p=p, v_viscous=v_visc)
+        if terms.viscosity is not None and terms.viscosity.prepare is not None:
+            ctx = ctx.replace(prepared=over_rows(lambda d: terms.viscosity.prepare(on(d)), every_row))
         tension = terms.surface_tension
         shifting = terms.shifting
 

@@ -93,6 +93,7 @@ class Context:
       rho, p: densities and pressures ``[n]`` (after the walls' values, for the forces).
       v_viscous: the velocities the viscous terms see (wall particles: the ghost velocity).
       v_move: the velocity particles move with (the transport velocity where there is one).
+      prepared: the viscosity's per-particle values (`Viscosity.prepare`), or None.
     """
 
     model: Any
@@ -108,6 +109,7 @@ class Context:
     p: jax.Array | None = None
     v_viscous: jax.Array | None = None
     v_move: jax.Array | None = None
+    prepared: Any = None
 
     def replace(self, **changes) -> Context:
         return dataclasses.replace(self, **changes)
@@ -157,10 +159,15 @@ class Viscosity:
     ``physical``: the form models a kinematic viscosity ``Params.nu``, so the viscous
     time-step limit dt <= cfl_viscous·h²/ν applies (artificial viscosities scale with c
     and fall under the acoustic limit).
+
+    ``prepare(ctx) -> [rows, ...]``: per-particle values of the rows of ``ctx.block`` from
+    their own pairs, evaluated over every row after the walls' values and before the
+    forces; ``pairs`` reads them, for all particles, as ``ctx.prepared``.
     """
 
     pairs: Callable
     physical: bool = False
+    prepare: Callable | None = None
     needs_w: bool = False
     row_block: bool = False
     row_local: bool = False
@@ -258,9 +265,14 @@ def _morris(ctx):
     return forces.morris_pairs(b.pairs, b.f_ab, ctx.m, ctx.rho, ctx.v_viscous, ctx.params)
 
 
+def _morris_normaliser(ctx):
+    b = ctx.block
+    return forces.morris_normaliser(b.pairs, b.f_ab, ctx.m, ctx.rho, ctx.params)
+
+
 def _morris_normalised(ctx):
     b = ctx.block
-    return forces.normalised_morris_pairs(b.pairs, b.f_ab, ctx.m, ctx.rho, ctx.v_viscous, ctx.params)
+    return forces.normalised_morris_pairs(b.pairs, b.f_ab, ctx.m, ctx.rho, ctx.v_viscous, ctx.params, ctx.prepared)
 
 
 def _laplacian(ctx):
@@ -340,7 +352,8 @@ VISCOSITY = Registry("VISCOSITY", {
     "simplified": Viscosity(_simplified, row_block=True, row_local=True),
     "laplacian": Viscosity(_laplacian, physical=True, row_block=True, row_local=True),
     "morris": Viscosity(_morris, physical=True, row_block=True, row_local=True),
-    "morris_normalised": Viscosity(_morris_normalised, physical=True, row_block=True, row_local=True),
+    "morris_normalised": Viscosity(_morris_normalised, physical=True, prepare=_morris_normaliser, row_block=True,
+                                   row_local=True),
 })
 
 SURFACE_TENSION = Registry("SURFACE_TENSION", {

@@ -253,17 +253,21 @@ def test_the_normalised_morris_viscosity_converges_on_a_disordered_particle_set(
     normalised one's error falls at an order above 1 and stays below Morris's."""
     from jaxsph import forces
 
-    errors = {forces.morris_pairs: [], forces.normalised_morris_pairs: []}
+    errors = {"morris": [], "normalised": []}
     for nx in (50, 100):
         scene = js.scenes.taylor_green(nx=nx, jitter=0.2)
         sim = js.make_simulation(scene)
         state, params = sim.prepare(scene.state, scene.params)
         d = sim.pair_data(state.x)
         exact = -8 * np.pi**2 * float(params.nu) * np.asarray(state.v, float)
-        for form, found in errors.items():
-            acc = np.asarray(forces.sum_pairs(form(d.pairs, d.f_ab, state.m, state.rho, state.v, params)), float)
-            found.append(abs(1.0 - np.sum(acc * exact) / np.sum(exact * exact)))
-    morris, normalised = errors[forces.morris_pairs], errors[forces.normalised_morris_pairs]
+        norm = forces.morris_normaliser(d.pairs, d.f_ab, state.m, state.rho, params)
+        forms = {"morris": forces.morris_pairs(d.pairs, d.f_ab, state.m, state.rho, state.v, params),
+                 "normalised": forces.normalised_morris_pairs(d.pairs, d.f_ab, state.m, state.rho, state.v,
+                                                              params, norm)}
+        for name, pairs in forms.items():
+            acc = np.asarray(forces.sum_pairs(pairs), float)
+            errors[name].append(abs(1.0 - np.sum(acc * exact) / np.sum(exact * exact)))
+    morris, normalised = errors["morris"], errors["normalised"]
     print(f"mean viscous error, nx = 50, 100: Morris {morris}, normalised {normalised}")
     assert normalised[0] < morris[0] and normalised[1] < morris[1]
     assert np.log2(normalised[0] / normalised[1]) > 1.0 and normalised[1] < 0.004
@@ -354,8 +358,6 @@ def test_default_taylor_green_meets_the_low_noise_target_at_nx100(taylor_green_d
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="the velocity L2 at t = 1 falls at an observed order of 1.30 (0.030, 0.0083, "
-                                       "0.0050 at nx = 25, 50, 100)")
 def test_default_taylor_green_velocity_error_falls_at_order_one_and_a_half(taylor_green_default_ladder):
     errors = []
     for nx, res in sorted(taylor_green_default_ladder.items()):

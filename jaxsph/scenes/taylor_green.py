@@ -85,8 +85,8 @@ def taylor_green(
       dim: 2, or 3 for the 2D field extruded along z.
       model: the `Model`. The default is δ⁺-SPH (Sun et al. 2017): Wendland C2 with
         h = 4·dx, continuity density with δ-SPH diffusion and the fluid velocity's rate
-        (``density_velocity="fluid"``), linear EOS, Morris viscosity, leapfrog and the δ⁺
-        particle shifting. Without shifting the particles follow the
+        (``density_velocity="fluid"``), linear EOS, Morris viscosity normalised on the particle
+        set (``viscosity="morris_normalised"``), leapfrog and the δ⁺ particle shifting. Without shifting the particles follow the
         Lagrangian lattice, which the stagnation points stretch by e^{2πt}; its kernel sums
         then err by 10 % at t = 0.1 and the flow turns to noise (see docs/architecture.md).
       c0: artificial sound speed (10 U keeps density variations near 1 %).
@@ -114,7 +114,7 @@ def taylor_green(
     if dim not in (2, 3):
         raise ConfigError(f"taylor_green: dim must be 2 or 3, got {dim!r}")
     model = model or Model(
-        dim=dim, kernel="wendland_c2", density="continuity", eos="linear", viscosity="morris",
+        dim=dim, kernel="wendland_c2", density="continuity", eos="linear", viscosity="morris_normalised",
         density_diffusion=True, particle_shifting="delta_plus", density_velocity="fluid",
     )
     if model.dim != dim:
