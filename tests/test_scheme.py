@@ -338,7 +338,7 @@ def taylor_green_default_ladder(taylor_green_default_nx50):
 @pytest.mark.slow
 def test_taylor_green_velocity_error_converges(taylor_green_default_ladder):
     """The velocity L2 error at t = 0.5 falls with resolution over nx = 25, 50, 100, at an
-    observed order above 0.5 (a guard: the target, 1.5 at t = 1, is the strict xfail below)."""
+    observed order above 0.5 (a guard at mid-run; the target, 1.5 at t = 1, is the test below)."""
     errors = []
     for nx, res in sorted(taylor_green_default_ladder.items()):
         k = int(np.flatnonzero(np.isclose(res.frames.t, 0.5))[0])
