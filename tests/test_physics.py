@@ -98,7 +98,7 @@ def test_interpolation_reproduces_fields():
     assert float(far[0]) == pytest.approx(3.0, rel=1e-12)
 
 
-@pytest.mark.parametrize("viscosity", ["morris", "laplacian"])
+@pytest.mark.parametrize("viscosity", ["morris", "morris_normalised", "laplacian"])
 def test_laminar_viscosity_approximates_nu_laplacian(viscosity):
     # On the Taylor–Green field ∇²v = −8π² v.
     sc = js.scenes.taylor_green(nx=50, reynolds=100.0, dtype=np.float64,
@@ -114,7 +114,7 @@ def test_laminar_viscosity_approximates_nu_laplacian(viscosity):
     assert err < 0.08
 
 
-@pytest.mark.parametrize("viscosity", ["none", "monaghan", "simplified", "morris"])
+@pytest.mark.parametrize("viscosity", ["none", "monaghan", "simplified", "morris", "morris_normalised"])
 @pytest.mark.parametrize("density", ["summation", "continuity", "continuity_divergence"])
 def test_pairwise_forces_conserve_momentum(viscosity, density):
     """Σ_a m_a dv_a/dt = 0 for every symmetric force form (disordered particles, float64).
