@@ -177,8 +177,9 @@ def normalised_morris_pairs(pairs, f_ab, m, rho, v, params, norm):
     """Pair terms (a `PairVec`) of the Morris viscosity with each pair's weight divided by
     ½(N_a + N_b), ``norm`` = `morris_normaliser` ``[n]`` of every particle. The divisor is
     symmetric in a and b, so m_a times a's pair force is minus m_b times b's and linear
-    momentum is conserved to rounding, as with Morris's form; on a disordered set the operator's error on a smooth
-    field falls with resolution where Morris's keeps a bias of the disorder."""
+    momentum is conserved to rounding, as with Morris's form; on a disordered set the
+    operator's error on a smooth field falls with resolution where Morris's keeps a bias of
+    the disorder."""
     coef = _morris_coefficients(pairs, f_ab, m, rho, params)
     n_ab = 0.5 * (own(norm, pairs)[:, None] + gather(norm, pairs.idx))
     return pair_difference(v, pairs) * (params.nu * coef / n_ab)

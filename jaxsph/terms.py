@@ -162,7 +162,9 @@ class Viscosity:
 
     ``prepare(ctx) -> [rows, ...]``: per-particle values of the rows of ``ctx.block`` from
     their own pairs, evaluated over every row after the walls' values and before the
-    forces; ``pairs`` reads them, for all particles, as ``ctx.prepared``.
+    forces; ``pairs`` reads them, for all particles, as ``ctx.prepared``. The right-hand side
+    runs the ``prepare`` of the Model's ``viscosity`` entry (the artificial viscosities have
+    none).
     """
 
     pairs: Callable

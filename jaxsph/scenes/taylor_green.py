@@ -86,9 +86,10 @@ def taylor_green(
       model: the `Model`. The default is δ⁺-SPH (Sun et al. 2017): Wendland C2 with
         h = 4·dx, continuity density with δ-SPH diffusion and the fluid velocity's rate
         (``density_velocity="fluid"``), linear EOS, Morris viscosity normalised on the particle
-        set (``viscosity="morris_normalised"``), leapfrog and the δ⁺ particle shifting. Without shifting the particles follow the
-        Lagrangian lattice, which the stagnation points stretch by e^{2πt}; its kernel sums
-        then err by 10 % at t = 0.1 and the flow turns to noise (see docs/architecture.md).
+        set (``viscosity="morris_normalised"``), leapfrog and the δ⁺ particle shifting.
+        Without shifting the particles follow the Lagrangian lattice, which the stagnation
+        points stretch by e^{2πt}; its kernel sums then err by 10 % at t = 0.1 and the flow
+        turns to noise (see docs/architecture.md).
       c0: artificial sound speed (10 U keeps density variations near 1 %).
       h_over_dx: support radius in units of dx.
       shift_coefficient: A of the Fickian particle shifting (``particle_shifting="fickian"``).
