@@ -6,21 +6,23 @@ allocated on the host, updated under `jit` (rebuilt once a particle has moved ha
 and says through ``did_buffer_overflow`` that a cell or a row ran out of room. Only the build
 differs from jax-md's:
 
-1. each particle's cell on a uniform grid of cells no smaller than the cut-off (axis 0
-   fastest); a periodic axis with fewer than three cells is one cell wide, so that no cell
-   is visited twice;
-2. the particles sorted by cell, the cells' counts and starts, and a table ``[cells + 1,
-   cell capacity]`` of each cell's particles (the extra row is empty, for the cells beyond a
-   wall-bounded edge);
-3. the rows, in cell order, in blocks of about ``candidates`` / (3^d × cell capacity) rows
-   (`lax.map`): each row's
-   candidates are the particles of the 3^d cells around its own, with the minimum image on
-   periodic axes; those closer than the cut-off are packed into the row's slots (a prefix sum
-   and one scatter);
+1. each particle's cell on a uniform grid of cells no smaller than cut-off / split along
+   each axis (axis 0 fastest; the split is `SPLIT` of the dimension); a periodic axis with
+   fewer than 2·split + 1 cells is one cell wide, so that no cell is visited twice;
+2. the particles sorted by cell, the cells' counts and starts, and a table ``[cells + 1, run
+   capacity]`` of each cell's run: the particles of the 2·split + 1 cells around it along
+   axis 0, which are contiguous in the sorted order (the extra row is empty, for the runs
+   beyond a wall-bounded edge);
+3. the rows, in cell order, in blocks of about ``candidates`` / (stencil × run capacity)
+   rows (`lax.map`): each row's candidates are the runs of the (2·split + 1)^(d − 1) cells
+   around its own across axis 0, with the minimum image on periodic axes; those closer than
+   the cut-off are packed into the row's slots (a prefix count and one scatter);
 4. the rows put back in particle order.
 
 Only one block's candidates (about ``candidates`` of them) exist at a time, where jax-md's
-build holds every particle's at once; and each distance is computed once.
+build holds every particle's at once; each distance is computed once; and the runs of small
+cells hold fewer candidates than jax-md's 3^d cells of side cut-off: in 2D a row's 5 runs
+span 6.25 cut-off² against 9, for a ball of π.
 
 Allocation runs the same build in numpy on the host (`host_build`) where the widest list
 fits `HOST_ENTRIES`, so that it compiles nothing; larger lists are measured and built by
@@ -39,16 +41,25 @@ import jax.numpy as jnp
 import numpy as np
 from jaxsph._jax_md import partition
 
-__all__ = ["CellGrid", "CellNeighborFns", "build", "clamped", "count_neighbors", "host_build", "take"]
+__all__ = ["CellGrid", "CellNeighborFns", "build", "clamped", "count_neighbors", "host_build", "run_counts", "take"]
 
 _PEC = partition.PartitionErrorCode
 BLOCK_CANDIDATES = 1 << 19
-"""Candidates per block of the build (rows × 3^d × cell capacity)."""
+"""Candidates per block of the build (rows × stencil × run capacity)."""
 HOST_ENTRIES = 1 << 26
 """Allocation builds and measures the list on the host (`host_build`) where the widest list
-(particles × 3^d × the fullest cell's count) has at most this many entries."""
+(particles × stencil × the fullest run's count) has at most this many entries."""
 HOST_BLOCK_CANDIDATES = 1 << 20
 """Candidates per block of `host_build`."""
+SPLIT = {2: 2, 3: 1}
+"""Cells per cut-off along an axis, by dimension: a row's candidates are the runs of
+2·split + 1 cells along axis 0 at (2·split + 1)^(d − 1) offsets. In 2D, 5 runs of 5 cells of
+side cut-off / 2 span 6.25 cut-off² against the 9 of 3 × 3 cells of side cut-off. In 3D at
+split 2 a run is 1.3 dx wide at h = 2 dx and a 0.3 h skin: on a lattice it holds up to 4
+lattice lines, 28 particles against 11 on average, and its capacity undoes the gain; 3D
+grids keep cells of side cut-off, in runs of 3."""
+FINE_CELLS = 1 << 22
+"""The most cells a split grid may have; a larger one has cells of side cut-off."""
 REUSE_BYTES = 1 << 27
 """`CellNeighborFns.allocate` keeps its last list up to this size, and hands it out again for
 the same positions and capacities."""
@@ -64,6 +75,7 @@ class CellGrid:
       box: side lengths of the box.
       periodic: periodic axes.
       cutoff: the interaction cut-off.
+      split: cells per cut-off along an axis (a cell's side is at least cutoff / split).
     """
 
     cells: tuple[int, ...]
@@ -71,15 +83,22 @@ class CellGrid:
     box: tuple[float, ...]
     periodic: tuple[bool, ...]
     cutoff: float
+    split: int = 1
 
     @classmethod
-    def make(cls, box, periodic, cutoff: float) -> CellGrid:
+    def make(cls, box, periodic, cutoff: float, split: int | None = None) -> CellGrid:
+        """The grid of ``box`` for ``cutoff``, with cells of at least ``cutoff`` / ``split``
+        (`SPLIT` of the dimension where the grid has at most `FINE_CELLS` cells, else 1, when
+        None)."""
+        if split is None:
+            fine = cls.make(box, periodic, cutoff, SPLIT.get(len(box), 1))
+            return fine if fine.count <= FINE_CELLS else cls.make(box, periodic, cutoff, 1)
         box = np.asarray(box, float)
-        cells = np.maximum(np.floor(box / cutoff).astype(int), 1)
-        # A periodic axis of one or two cells would meet the same cell from both sides.
-        cells = np.where(np.asarray(periodic) & (cells < 3), 1, cells)
+        cells = np.maximum(np.floor(box * split / cutoff).astype(int), 1)
+        # A periodic axis of fewer than 2·split + 1 cells would meet one cell from both sides.
+        cells = np.where(np.asarray(periodic) & (cells < 2 * split + 1), 1, cells)
         return cls(tuple(int(c) for c in cells), tuple((box / cells).tolist()), tuple(box.tolist()),
-                   tuple(bool(p) for p in periodic), float(cutoff))
+                   tuple(bool(p) for p in periodic), float(cutoff), int(split))
 
     @property
     def dim(self) -> int:
@@ -89,10 +108,20 @@ class CellGrid:
     def count(self) -> int:
         return math.prod(self.cells)
 
+    def reach(self) -> tuple[int, ...]:
+        """The cells within the cut-off of a cell along each axis: ``split``, or none along
+        a periodic axis of one cell."""
+        return tuple(0 if (p and c == 1) else self.split for p, c in zip(self.periodic, self.cells))
+
     def offsets(self) -> np.ndarray:
-        """The stencil of neighbouring cells ``[S, d]`` (3^d, less the axes of one periodic cell)."""
-        axes = [[0] if (p and c == 1) else [-1, 0, 1] for p, c in zip(self.periodic, self.cells)]
+        """The stencil of runs ``[S, d]``: a row's candidates are the runs of the cells at
+        these offsets from its own (none along axis 0, ± `reach` along the others)."""
+        axes = [[0]] + [list(range(-r, r + 1)) for r in self.reach()[1:]]
         return np.array(np.meshgrid(*axes, indexing="ij")).reshape(self.dim, -1).T.astype(np.int32)
+
+    def run_volume(self) -> float:
+        """The volume of a run: 2·reach + 1 cells along axis 0."""
+        return math.prod(self.size) * (2 * self.reach()[0] + 1)
 
     def cell_of(self, x, xp=jnp):
         """Integer cell coordinates ``[n, d]`` of positions ``x`` (clipped to the grid), with
@@ -122,24 +151,55 @@ def take(a, i):
     return jnp.asarray(a).at[i].get(mode="promise_in_bounds")
 
 
-def _cell_table(order, counts, cell_capacity: int, n: int, xp, gather):
-    """The table ``[cells + 1, cell_capacity]`` of each cell's particles (``order``: the
-    particles sorted by cell; ``counts``: each cell's count), padded with n; the extra row
-    is empty, for the cells beyond a wall-bounded edge. ``xp`` is the array module and
-    ``gather(a, i)`` reads rows ``a[i]`` at indices it clamps to ``a``."""
+def _run_table(grid: CellGrid, order, counts, capacity: int, n: int, xp, gather):
+    """The runs of the cells ``[cells + 1, capacity]`` and the fullest run's count.
+
+    A cell's run is the particles of the cells within `CellGrid.reach` of it along axis 0 (a
+    line of the grid, wrapped on a periodic axis), taken from ``order`` (the particles sorted
+    by cell, axis 0 fastest, so that a line's cells are contiguous in it) from the run's first
+    cell on and padded with n; the extra row is empty, for the runs beyond a wall-bounded
+    edge. ``counts`` is each cell's count, ``xp`` the array module and ``gather(a, i)`` reads
+    rows ``a[i]`` at indices it clamps to ``a``."""
+    width, reach = grid.cells[0], grid.reach()[0]
     starts = xp.cumsum(counts) - counts
-    slot = xp.arange(cell_capacity, dtype=np.int32)
-    table = xp.where(slot[None, :] < counts[:, None], gather(order, starts[:, None] + slot[None, :]), n)
-    return xp.concatenate([table, xp.full((1, cell_capacity), n, np.int32)]).astype(np.int32)
+    per_line = counts.reshape(-1, width)
+    line_start = starts.reshape(-1, width)[:, :1]
+    line_len = xp.sum(per_line, axis=1, keepdims=True)
+    c0 = xp.arange(width, dtype=np.int32)[None, :]
+    if grid.periodic[0]:
+        first = xp.mod(c0 - reach, width) + xp.zeros_like(per_line)
+        count = sum(xp.roll(per_line, -o, axis=1) for o in range(-reach, reach + 1))
+    else:
+        first = xp.maximum(c0 - reach, 0) + xp.zeros_like(per_line)
+        last = xp.minimum(c0 + reach, width - 1) + xp.zeros_like(per_line)
+        ends = xp.cumsum(per_line, axis=1)
+        count = xp.take_along_axis(ends, last, axis=1) - xp.take_along_axis(ends - per_line, first, axis=1)
+    offset = xp.take_along_axis(starts.reshape(-1, width), first, axis=1) - line_start
+    slot = xp.arange(capacity, dtype=np.int32)
+    within = xp.mod(offset.reshape(-1)[:, None] + slot[None, :], xp.maximum(line_len, 1).repeat(width)[:, None])
+    at = xp.broadcast_to(line_start, per_line.shape).reshape(-1)[:, None] + within
+    table = xp.where(slot[None, :] < count.reshape(-1)[:, None], gather(order, at), n)
+    table = xp.concatenate([table, xp.full((1, capacity), n, np.int32)]).astype(np.int32)
+    return table, xp.max(count)
+
+
+def run_counts(grid: CellGrid, x) -> int:
+    """The fullest run's count (`_run_table`) of host positions ``x`` (box frame)."""
+    x = np.asarray(x)
+    if x.shape[0] == 0:
+        return 0
+    cid = grid.linear(grid.cell_of(x, np), np)
+    order = np.argsort(cid, kind="stable").astype(np.int32)
+    return int(_run_table(grid, order, np.bincount(cid, minlength=grid.count), 1, x.shape[0], np, _host_take)[1])
 
 
 def _row_candidates(grid: CellGrid, rows, x_rows, c_rows, x_pad, table, n: int, xp, gather):
     """The candidates of ``rows`` (positions ``x_rows`` and cells ``c_rows``, ``[B, d]``):
-    the particles of the 3^d cells around each row's, ``[B, S·cell capacity]``, in the
-    stencil's order; the mask of those closer than the cut-off (minimum image on periodic
+    the particles of the runs of the cells around each row's (`CellGrid.offsets`), ``[B,
+    S·run capacity]``, in the stencil's order; the mask of those closer than the cut-off (minimum image on periodic
     axes; never the row itself, and none for padding rows n), and their squared distances
     in the positions' dtype. ``x_pad`` is the positions with a row for index n; ``xp`` and
-    ``gather`` as in `_cell_table`. The compiled build and `host_build` both use it."""
+    ``gather`` as in `_run_table`. The compiled build and `host_build` both use it."""
     d = grid.dim
     nc = c_rows[:, None, :] + grid.offsets()[None, :, :]  # [B, S, d]
     inside = xp.ones(nc.shape[:2], bool)
@@ -172,13 +232,13 @@ def _host_take(a, i):
     return a[np.minimum(i, a.shape[0] - 1)]
 
 
-def _sorted_cells(grid: CellGrid, x, cell_capacity: int):
-    """Cell coordinates, cell order of the particles, the cell table and its largest count."""
+def _sorted_cells(grid: CellGrid, x, run_capacity: int):
+    """Cell coordinates, cell order of the particles, the run table and its largest count."""
     ci = grid.cell_of(x)
     cid = grid.linear(ci)
-    order = jnp.argsort(cid).astype(jnp.int32)
+    order = jnp.argsort(cid, stable=True).astype(jnp.int32)
     counts = jnp.zeros(grid.count, jnp.int32).at[cid].add(1)
-    return ci, order, _cell_table(order, counts, cell_capacity, x.shape[0], jnp, _take), jnp.max(counts)
+    return (ci, order) + _run_table(grid, order, counts, run_capacity, x.shape[0], jnp, _take)
 
 
 def _blocks(grid: CellGrid, x, ci, order, table, row_fn, candidates: int):
@@ -215,14 +275,14 @@ def _density_of_rows(grid: CellGrid, mask, r2, xp=jnp):
     return xp.max(1.0 + xp.sum(w, axis=1)) / weight_volume
 
 
-def count_neighbors(grid: CellGrid, x, cell_capacity: int, candidates: int = BLOCK_CANDIDATES):
+def count_neighbors(grid: CellGrid, x, run_capacity: int, candidates: int = BLOCK_CANDIDATES):
     """The largest number of neighbours of a particle and the largest local number density
-    (traceable; ``cell_capacity`` must hold the fullest cell).
+    (traceable; ``run_capacity`` must hold the fullest run, `run_counts`)).
 
     The density of a particle is (1 + Σ_j w_ij) / ∫ w dV with w = (1 − r²/R²)² over the ball
     of the cut-off R. Where a count jumps by a whole lattice shell as the cut-off crosses
     one, this density does not: it is the fluid's, ordered or not."""
-    ci, order, table, _ = _sorted_cells(grid, x, cell_capacity)
+    ci, order, table, _ = _sorted_cells(grid, x, run_capacity)
 
     def most(r, cand, mask, r2):
         return jnp.max(jnp.sum(mask, axis=1)), _density_of_rows(grid, mask, r2)
@@ -231,16 +291,16 @@ def count_neighbors(grid: CellGrid, x, cell_capacity: int, candidates: int = BLO
     return jnp.max(counts), jnp.max(density)
 
 
-def host_build(grid: CellGrid, x: np.ndarray, cell_capacity: int, candidates: int = HOST_BLOCK_CANDIDATES,
+def host_build(grid: CellGrid, x: np.ndarray, run_capacity: int, candidates: int = HOST_BLOCK_CANDIDATES,
                workers: int | None = None):
     """`build` in numpy, on the host, with a slot for every candidate: ``(rows_of, most,
-    density)`` for positions ``x`` (box frame; ``cell_capacity`` must hold the fullest cell),
+    density)`` for positions ``x`` (box frame; ``run_capacity`` must hold the fullest run),
     with ``most`` the largest number of neighbours of a particle and ``density`` the largest
     local number density (as `count_neighbors` gives them); ``rows_of(capacity)`` is the list
     ``[n, capacity]`` for a capacity of at least ``most``.
 
     The candidates and the distances are those of `build`, in the positions' dtype and in the
-    same order (cells by the stencil, a cell's particles by index), so a row's pairs come in
+    same order (runs by the stencil, a run's particles in cell order), so a row's pairs come in
     the order `build` packs them: padded to a capacity that holds them, this is `build`'s list.
     The blocks of rows run on ``workers`` threads (numpy releases the interpreter lock in its
     array loops; the default is one per available core).
@@ -250,9 +310,9 @@ def host_build(grid: CellGrid, x: np.ndarray, cell_capacity: int, candidates: in
     ci = grid.cell_of(x, np)
     cid = grid.linear(ci, np)
     order = np.argsort(cid, kind="stable").astype(np.int32)  # jnp.argsort's order
-    table = _cell_table(order, np.bincount(cid, minlength=grid.count), cell_capacity, n, np, _host_take)
+    table, _ = _run_table(grid, order, np.bincount(cid, minlength=grid.count), run_capacity, n, np, _host_take)
     x_pad = np.concatenate([x, np.zeros((1, d), x.dtype)])
-    block = max(1, candidates // (len(grid.offsets()) * cell_capacity))
+    block = max(1, candidates // (len(grid.offsets()) * run_capacity))
 
     def one(lo):
         rows = np.arange(lo, min(lo + block, n), dtype=np.int32)
@@ -290,48 +350,52 @@ def _capacity(measured: int, expected: float, multiplier: float, extra: int) -> 
     return max(1, int(measured * multiplier + extra), math.ceil(expected + 2.0 * math.sqrt(max(expected, 0.0)) + extra))
 
 
-def _row_prefix_count(mask, cell_capacity: int):
-    """The running count of ``mask`` ``[B, S·cell_capacity]`` along each row (int32), as
-    ``cumsum(mask, axis=1)`` gives it, in two levels: within each cell's ``cell_capacity``
-    candidates, then over the stencil's S cells, each a product with a triangular matrix of
+def _row_prefix_count(mask, run_capacity: int):
+    """The running count of ``mask`` ``[B, S·run_capacity]`` along each row (int32), as
+    ``cumsum(mask, axis=1)`` gives it, in two levels: within each run's ``run_capacity``
+    candidates, then over the stencil's S runs, each a product with a triangular matrix of
     ones (in float32, exact for counts below 2^24). XLA:CPU makes a running sum a window
     of the row's length at every position, a scalar loop; a matrix product runs in its
     vectorised library."""
     rows = mask.shape[0]
-    upper = jnp.triu(jnp.ones((cell_capacity, cell_capacity), jnp.float32))
-    in_cell = jnp.matmul(mask.reshape(rows, -1, cell_capacity).astype(jnp.float32), upper)
-    cells = in_cell.shape[1]
-    strict = jnp.triu(jnp.ones((cells, cells), jnp.float32), k=1)
-    before = jnp.matmul(in_cell[:, :, -1], strict)
-    return (in_cell + before[:, :, None]).reshape(rows, -1).astype(jnp.int32)
+    upper = jnp.triu(jnp.ones((run_capacity, run_capacity), jnp.float32))
+    in_run = jnp.matmul(mask.reshape(rows, -1, run_capacity).astype(jnp.float32), upper)
+    runs = in_run.shape[1]
+    strict = jnp.triu(jnp.ones((runs, runs), jnp.float32), k=1)
+    before = jnp.matmul(in_run[:, :, -1], strict)
+    return (in_run + before[:, :, None]).reshape(rows, -1).astype(jnp.int32)
 
 
-def build(grid: CellGrid, x, cell_capacity: int, capacity: int, candidates: int = BLOCK_CANDIDATES):
+def build(grid: CellGrid, x, run_capacity: int, capacity: int, candidates: int = BLOCK_CANDIDATES):
     """The dense list ``[n, capacity]`` of positions ``x`` (in the box frame) and its error
-    code (`partition.PartitionErrorCode` bits: a row or a cell overflowed).
+    code (`partition.PartitionErrorCode` bits: a row or a run overflowed; a run's overflow
+    is jax-md's cell-list overflow).
 
-    A row's neighbours come in the same order whatever ``cell_capacity`` and ``capacity``
+    A row's neighbours come in the same order whatever ``run_capacity`` and ``capacity``
     are (the candidates' order, padding skipped), so a list built with more room, cut to
     ``capacity`` columns, is the list built with ``capacity``."""
     n = x.shape[0]
     # The list is piecewise constant in x: no derivative flows through it, and none of the
     # build's intermediates is kept for a backward pass.
     x = jax.lax.stop_gradient(x)
-    ci, order, table, max_cell = _sorted_cells(grid, x, cell_capacity)
+    ci, order, table, max_run = _sorted_cells(grid, x, run_capacity)
 
     def pack(r, cand, mask, r2):
-        cs = _row_prefix_count(mask, cell_capacity)
-        slot = jnp.where(mask, cs - 1, capacity)  # a full row's extra pairs fall beyond capacity + 1: dropped
-        rows = jnp.arange(r.shape[0])[:, None]
-        packed = jnp.full((r.shape[0], capacity + 1), n, jnp.int32).at[rows, slot].set(cand, mode="drop")
-        return packed[:, :capacity], jnp.max(cs[:, -1])
+        cs = _row_prefix_count(mask, run_capacity)
+        # One flat index a candidate: a full row's extra pairs fall beyond its capacity + 1
+        # slots and are dropped with the misses.
+        width = capacity + 1
+        slot = jnp.where(mask & (cs <= capacity), cs - 1, capacity)
+        flat = (jnp.arange(r.shape[0], dtype=jnp.int32)[:, None] * width + slot).reshape(-1)
+        packed = jnp.full((r.shape[0] * width,), n, jnp.int32).at[flat].set(cand.reshape(-1), mode="drop")
+        return packed.reshape(-1, width)[:, :capacity], jnp.max(cs[:, -1])
 
     packed, most = _blocks(grid, x, ci, order, table, pack, candidates)
     in_cell_order = packed.reshape(-1, capacity)[:n]
     inverse = jnp.zeros(n, jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
     idx = take(in_cell_order, clamped(inverse, n))
     code = (jnp.where(jnp.max(most) > capacity, int(_PEC.NEIGHBOR_LIST_OVERFLOW), 0)
-            | jnp.where(max_cell > cell_capacity, int(_PEC.CELL_LIST_OVERFLOW), 0)).astype(jnp.uint8)
+            | jnp.where(max_run > run_capacity, int(_PEC.CELL_LIST_OVERFLOW), 0)).astype(jnp.uint8)
     return idx, code
 
 
@@ -387,27 +451,26 @@ class CellNeighborFns:
 
     def _allocate(self, x, x_host, extra_capacity, at_least):
         n = x_host.shape[0]
-        cid = self.grid.linear(self.grid.cell_of(x_host, np), np)
-        most_in_cell = max(1, int(np.bincount(cid, minlength=self.grid.count).max()) if n else 0)
-        widest = len(self.grid.offsets()) * most_in_cell
+        most_in_run = max(1, run_counts(self.grid, x_host))
+        widest = len(self.grid.offsets()) * most_in_run
         on_host = n * widest <= self.host_entries
         if on_host:
-            rows_of, most, density = host_build(self.grid, x_host, most_in_cell)
+            rows_of, most, density = host_build(self.grid, x_host, most_in_run)
         else:
             x = jnp.asarray(x)
-            most, density = self._count(x, most_in_cell)
+            most, density = self._count(x, most_in_run)
         most, density = int(most), float(density)
         # A row's expected neighbours: its ball's particles but itself.
         capacity = _capacity(most, density * _ball_volume(self.grid.dim, self.grid.cutoff) - 1.0,
                              self.capacity_multiplier, extra_capacity)
-        cell_capacity = _capacity(most_in_cell, density * math.prod(self.grid.size), self.capacity_multiplier,
+        cell_capacity = _capacity(most_in_run, density * self.grid.run_volume(), self.capacity_multiplier,
                                   extra_capacity)
         capacity, cell_capacity = max(capacity, int(at_least[0])), max(cell_capacity, int(at_least[1]))
         if not on_host:
             idx, code = self._build(x, cell_capacity, capacity)
             return self._list(idx, x, code, cell_capacity, capacity)
         # No row holds more than ``most`` <= ``capacity`` pairs and no cell more than
-        # ``most_in_cell`` <= ``cell_capacity`` particles: the cut loses none and nothing
+        # ``most_in_run`` <= ``cell_capacity`` particles: the cut loses none and nothing
         # overflowed.
         idx = rows_of(capacity)
         x = x if isinstance(x, jax.Array) else jax.device_put(x_host)

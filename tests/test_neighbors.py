@@ -11,7 +11,7 @@ import pytest
 
 import jaxsph as js
 from jaxsph._jax_md import partition
-from jaxsph.cell_list import CellGrid, CellNeighborFns, host_build
+from jaxsph.cell_list import CellGrid, CellNeighborFns, host_build, run_counts
 from jaxsph.neighbors import make_neighbor_fn, make_space, to_box
 
 
@@ -89,6 +89,55 @@ def test_cells_build_lists_the_pairs_brute_force_finds_as_jax_md_does(case, dtyp
     assert all(len(set(r[r < n].tolist())) == np.sum(r < n) for r in rows)  # no pair twice
 
 
+NARROW = {
+    # Periodic axes too narrow for 2·split + 1 cells at every split tried: one cell wide.
+    "narrow periodic axis 0": (js.Domain((0.0, 0.0), (0.14, 1.0), (True, False)), 1 / 40),
+    "narrow periodic axis 1, 3D": (js.Domain((0.0, 0.0, 0.0), (0.6, 0.5, 0.6), (False, True, True)), 1 / 12),
+}
+
+
+@pytest.mark.parametrize("split", [1, 2, 3])
+def test_every_split_of_the_cells_lists_the_pairs_brute_force_finds(split):
+    """Cells of side cut-off / ``split`` and their runs along axis 0 list the pairs brute
+    force finds, on the host at allocation and compiled at a rebuild (the same list), in
+    periodic, walled and mixed boxes and along periodic axes one cell wide."""
+    for case, (domain, dx) in {**CASES, **NARROW}.items():
+        h = 2.0 * dx
+        skin = 0.3 * h
+        lower, upper = np.asarray(domain.lower), np.asarray(domain.upper)
+        x = _cloud(lower, upper, dx, seed=split)
+        x = np.where(domain.periodic, lower + np.mod(x - lower, upper - lower), x)
+        sp = make_space(domain, h + skin, np.float32)
+        xb = to_box(sp, jnp.asarray(x, np.float32))
+        grid = CellGrid.make(sp.box, domain.periodic, h + skin, split)
+        if case in NARROW:
+            assert 0 in grid.reach(), case  # an axis one cell wide
+        fns = CellNeighborFns(sp.displacement, grid, skin, 1.25)
+        allocated = fns.allocate(xb)
+        far = dataclasses.replace(allocated, reference_position=allocated.reference_position + 10.0)
+        rebuilt = jax.jit(fns.update)(xb, far)
+        assert not bool(allocated.did_buffer_overflow) and not bool(rebuilt.did_buffer_overflow), case
+        np.testing.assert_array_equal(rebuilt.idx, allocated.idx, err_msg=case)
+        exact, tie = _brute_force(np.asarray(xb, float), sp.box, np.asarray(domain.periodic), h + skin)
+        assert _pairs(allocated.idx, len(x)) - tie == exact - tie, case
+
+
+def test_a_split_grid_too_large_falls_back_to_cells_of_the_cut_off():
+    """The default 2D grid splits its cells (`cell_list.SPLIT`) unless that would make more
+    than `cell_list.FINE_CELLS` cells; then its cells are of side cut-off, as a 3D grid's."""
+    from jaxsph import cell_list
+
+    box, periodic, split = (1.0, 1.0), (True, True), cell_list.SPLIT[2]
+    assert split > 1 and cell_list.SPLIT[3] == 1
+    fine = CellGrid.make(box, periodic, 0.1)
+    assert fine.split == split and fine.count == (10 * split) ** 2
+    assert CellGrid.make((1.0, 1.0, 1.0), (True,) * 3, 0.1).cells == (10, 10, 10)
+    cutoff = split / np.sqrt(cell_list.FINE_CELLS) * 0.99
+    large = CellGrid.make(box, periodic, cutoff)
+    assert large.split == 1 and large.count <= cell_list.FINE_CELLS
+    assert CellGrid.make(box, periodic, cutoff, split).count > cell_list.FINE_CELLS
+
+
 @pytest.mark.parametrize("case", ["walled 2D", "thin periodic strip", "box 3D"])
 def test_allocation_on_the_host_equals_measuring_then_building(case):
     """A list built on the host at its widest while it is measured, then cut to the capacity,
@@ -119,9 +168,10 @@ def test_the_host_build_gives_one_list_in_one_block_or_many_on_one_thread_or_two
     xb = np.asarray(to_box(sp, jnp.asarray(_cloud(np.asarray(domain.lower), np.asarray(domain.upper), dx, seed=3),
                                            np.float32)))
     grid = CellGrid.make(sp.box, domain.periodic, 1.3 * h)
-    cell = int(np.bincount(grid.linear(grid.cell_of(xb, np), np), minlength=grid.count).max())
-    runs = [host_build(grid, xb, cell, candidates, workers=workers)
-            for candidates, workers in ((1 << 30, 1), (64 * 9 * cell, 1), (64 * 9 * cell, 2))]
+    run = run_counts(grid, xb)
+    stencil = len(grid.offsets())
+    runs = [host_build(grid, xb, run, candidates, workers=workers)
+            for candidates, workers in ((1 << 30, 1), (64 * stencil * run, 1), (64 * stencil * run, 2))]
     (rows_of, most, density), others = runs[0], runs[1:]
     assert len(xb) > 4 * 64 and most > 0
     for other_rows_of, other_most, other_density in others:

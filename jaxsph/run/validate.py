@@ -232,7 +232,7 @@ def validate(scene, t_end=None, n_frames=None, neighbors: NeighborConfig | None 
             )
     # The neighbour grid spans the neighbour box: a grid far larger than the particles need
     # would be allocated whole.
-    cells = CellGrid.make(make_space(domain, cutoff).box, domain.periodic, cutoff).count
+    cells = CellGrid.make(make_space(domain, cutoff).box, domain.periodic, cutoff, split=1).count
     if cells > MAX_CELLS:
         raise ConfigError(
             f"domain: its neighbour grid would have {cells:,} cells of side h·(1 + skin) = {cutoff:.4g} "
