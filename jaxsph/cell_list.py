@@ -7,15 +7,16 @@ and says through ``did_buffer_overflow`` that a cell or a row ran out of room. O
 differs from jax-md's:
 
 1. each particle's cell on a uniform grid of cells no smaller than cut-off / split along
-   each axis (axis 0 fastest; the split is `SPLIT` of the dimension); a periodic axis with
-   fewer than 2·split + 1 cells is one cell wide, so that no cell is visited twice;
+   each axis (the last axis fastest, as in a lattice's particle order; the split is `SPLIT`
+   of the dimension); a periodic axis with fewer than 2·split + 1 cells is one cell wide, so
+   that no cell is visited twice;
 2. the particles sorted by cell, the cells' counts and starts, and a table ``[cells + 1, run
    capacity]`` of each cell's run: the particles of the 2·split + 1 cells around it along
-   axis 0, which are contiguous in the sorted order (the extra row is empty, for the runs
+   the last axis, which are contiguous in the sorted order (the extra row is empty, for the runs
    beyond a wall-bounded edge);
 3. the rows, in cell order, in blocks of about ``candidates`` / (stencil × run capacity)
    rows (`lax.map`): each row's candidates are the runs of the (2·split + 1)^(d − 1) cells
-   around its own across axis 0, with the minimum image on periodic axes; those closer than
+   around its own across the last axis, with the minimum image on periodic axes; those closer than
    the cut-off are packed into the row's slots (a prefix count and one scatter);
 4. the rows put back in particle order.
 
@@ -53,7 +54,7 @@ HOST_BLOCK_CANDIDATES = 1 << 20
 """Candidates per block of `host_build`."""
 SPLIT = {2: 2, 3: 1}
 """Cells per cut-off along an axis, by dimension: a row's candidates are the runs of
-2·split + 1 cells along axis 0 at (2·split + 1)^(d − 1) offsets. In 2D, 5 runs of 5 cells of
+2·split + 1 cells along the last axis at (2·split + 1)^(d − 1) offsets. In 2D, 5 runs of 5 cells of
 side cut-off / 2 span 6.25 cut-off² against the 9 of 3 × 3 cells of side cut-off. In 3D at
 split 2 a run is 1.3 dx wide at h = 2 dx and a 0.3 h skin: on a lattice it holds up to 4
 lattice lines, 28 particles against 11 on average, and its capacity undoes the gain; 3D
@@ -115,13 +116,13 @@ class CellGrid:
 
     def offsets(self) -> np.ndarray:
         """The stencil of runs ``[S, d]``: a row's candidates are the runs of the cells at
-        these offsets from its own (none along axis 0, ± `reach` along the others)."""
-        axes = [[0]] + [list(range(-r, r + 1)) for r in self.reach()[1:]]
+        these offsets from its own (none along the last axis, ± `reach` along the others)."""
+        axes = [list(range(-r, r + 1)) for r in self.reach()[:-1]] + [[0]]
         return np.array(np.meshgrid(*axes, indexing="ij")).reshape(self.dim, -1).T.astype(np.int32)
 
     def run_volume(self) -> float:
-        """The volume of a run: 2·reach + 1 cells along axis 0."""
-        return math.prod(self.size) * (2 * self.reach()[0] + 1)
+        """The volume of a run: 2·reach + 1 cells along the last axis."""
+        return math.prod(self.size) * (2 * self.reach()[-1] + 1)
 
     def cell_of(self, x, xp=jnp):
         """Integer cell coordinates ``[n, d]`` of positions ``x`` (clipped to the grid), with
@@ -132,8 +133,9 @@ class CellGrid:
         return xp.clip(xp.floor(x / size).astype(np.int32), 0, upper)
 
     def linear(self, c, xp=jnp):
-        """Linear cell index of integer coordinates ``c`` ``[..., d]`` (axis 0 fastest)."""
-        mult = np.cumprod([1] + list(self.cells[:-1])).astype(np.int32)
+        """Linear cell index of integer coordinates ``c`` ``[..., d]`` (the last axis fastest,
+        as in a lattice's particle order)."""
+        mult = np.cumprod([1] + list(self.cells[:0:-1]))[::-1].astype(np.int32)
         return xp.sum(c * mult, axis=-1)
 
 
@@ -154,19 +156,19 @@ def take(a, i):
 def _run_table(grid: CellGrid, order, counts, capacity: int, n: int, xp, gather):
     """The runs of the cells ``[cells + 1, capacity]`` and the fullest run's count.
 
-    A cell's run is the particles of the cells within `CellGrid.reach` of it along axis 0 (a
-    line of the grid, wrapped on a periodic axis), taken from ``order`` (the particles sorted
-    by cell, axis 0 fastest, so that a line's cells are contiguous in it) from the run's first
-    cell on and padded with n; the extra row is empty, for the runs beyond a wall-bounded
-    edge. ``counts`` is each cell's count, ``xp`` the array module and ``gather(a, i)`` reads
+    A cell's run is the particles of the cells within `CellGrid.reach` of it along the last
+    axis (a line of the grid, wrapped on a periodic axis), taken from ``order`` (the
+    particles sorted by cell, the last axis fastest, so that a line's cells are contiguous
+    in it) from the run's first cell on and padded with n; the extra row is empty, for the
+    runs beyond a wall-bounded edge. ``counts`` is each cell's count, ``xp`` the array module and ``gather(a, i)`` reads
     rows ``a[i]`` at indices it clamps to ``a``."""
-    width, reach = grid.cells[0], grid.reach()[0]
+    width, reach = grid.cells[-1], grid.reach()[-1]
     starts = xp.cumsum(counts) - counts
     per_line = counts.reshape(-1, width)
     line_start = starts.reshape(-1, width)[:, :1]
     line_len = xp.sum(per_line, axis=1, keepdims=True)
     c0 = xp.arange(width, dtype=np.int32)[None, :]
-    if grid.periodic[0]:
+    if grid.periodic[-1]:
         first = xp.mod(c0 - reach, width) + xp.zeros_like(per_line)
         count = sum(xp.roll(per_line, -o, axis=1) for o in range(-reach, reach + 1))
     else:
@@ -277,7 +279,7 @@ def _density_of_rows(grid: CellGrid, mask, r2, xp=jnp):
 
 def count_neighbors(grid: CellGrid, x, run_capacity: int, candidates: int = BLOCK_CANDIDATES):
     """The largest number of neighbours of a particle and the largest local number density
-    (traceable; ``run_capacity`` must hold the fullest run, `run_counts`)).
+    (traceable; ``run_capacity`` must hold the fullest run, `run_counts`).
 
     The density of a particle is (1 + Σ_j w_ij) / ∫ w dV with w = (1 − r²/R²)² over the ball
     of the cut-off R. Where a count jumps by a whole lattice shell as the cut-off crosses
