@@ -153,6 +153,23 @@ def take(a, i):
     return jnp.asarray(a).at[i].get(mode="promise_in_bounds")
 
 
+def _run_lengths(grid: CellGrid, counts, xp):
+    """Each cell's run count ``[lines, width]`` (`_run_table`) and its first cell along the
+    line, from the cells' counts ``counts`` (array module ``xp``)."""
+    width, reach = grid.cells[-1], grid.reach()[-1]
+    per_line = counts.reshape(-1, width)
+    c0 = xp.broadcast_to(xp.arange(width, dtype=np.int32)[None, :], per_line.shape)
+    if grid.periodic[-1]:
+        first = xp.mod(c0 - reach, width)
+        count = sum(xp.roll(per_line, -o, axis=1) for o in range(-reach, reach + 1))
+    else:
+        first = xp.maximum(c0 - reach, 0)
+        last = xp.minimum(c0 + reach, width - 1)
+        ends = xp.cumsum(per_line, axis=1)
+        count = xp.take_along_axis(ends, last, axis=1) - xp.take_along_axis(ends - per_line, first, axis=1)
+    return count, first
+
+
 def _run_table(grid: CellGrid, order, counts, capacity: int, n: int, xp, gather):
     """The runs of the cells ``[cells + 1, capacity]`` and the fullest run's count.
 
@@ -160,26 +177,17 @@ def _run_table(grid: CellGrid, order, counts, capacity: int, n: int, xp, gather)
     axis (a line of the grid, wrapped on a periodic axis), taken from ``order`` (the
     particles sorted by cell, the last axis fastest, so that a line's cells are contiguous
     in it) from the run's first cell on and padded with n; the extra row is empty, for the
-    runs beyond a wall-bounded edge. ``counts`` is each cell's count, ``xp`` the array module and ``gather(a, i)`` reads
-    rows ``a[i]`` at indices it clamps to ``a``."""
-    width, reach = grid.cells[-1], grid.reach()[-1]
-    starts = xp.cumsum(counts) - counts
-    per_line = counts.reshape(-1, width)
-    line_start = starts.reshape(-1, width)[:, :1]
-    line_len = xp.sum(per_line, axis=1, keepdims=True)
-    c0 = xp.arange(width, dtype=np.int32)[None, :]
-    if grid.periodic[-1]:
-        first = xp.mod(c0 - reach, width) + xp.zeros_like(per_line)
-        count = sum(xp.roll(per_line, -o, axis=1) for o in range(-reach, reach + 1))
-    else:
-        first = xp.maximum(c0 - reach, 0) + xp.zeros_like(per_line)
-        last = xp.minimum(c0 + reach, width - 1) + xp.zeros_like(per_line)
-        ends = xp.cumsum(per_line, axis=1)
-        count = xp.take_along_axis(ends, last, axis=1) - xp.take_along_axis(ends - per_line, first, axis=1)
-    offset = xp.take_along_axis(starts.reshape(-1, width), first, axis=1) - line_start
+    runs beyond a wall-bounded edge. ``counts`` is each cell's count, ``xp`` the array
+    module and ``gather(a, i)`` reads rows ``a[i]`` at indices it clamps to ``a``."""
+    width = grid.cells[-1]
+    count, first = _run_lengths(grid, counts, xp)
+    starts = (xp.cumsum(counts) - counts).reshape(-1, width)
+    line_start = starts[:, :1]
+    line_len = xp.sum(counts.reshape(-1, width), axis=1, keepdims=True)
+    offset = xp.take_along_axis(starts, first, axis=1) - line_start
     slot = xp.arange(capacity, dtype=np.int32)
     within = xp.mod(offset.reshape(-1)[:, None] + slot[None, :], xp.maximum(line_len, 1).repeat(width)[:, None])
-    at = xp.broadcast_to(line_start, per_line.shape).reshape(-1)[:, None] + within
+    at = xp.broadcast_to(line_start, count.shape).reshape(-1)[:, None] + within
     table = xp.where(slot[None, :] < count.reshape(-1)[:, None], gather(order, at), n)
     table = xp.concatenate([table, xp.full((1, capacity), n, np.int32)]).astype(np.int32)
     return table, xp.max(count)
@@ -191,8 +199,7 @@ def run_counts(grid: CellGrid, x) -> int:
     if x.shape[0] == 0:
         return 0
     cid = grid.linear(grid.cell_of(x, np), np)
-    order = np.argsort(cid, kind="stable").astype(np.int32)
-    return int(_run_table(grid, order, np.bincount(cid, minlength=grid.count), 1, x.shape[0], np, _host_take)[1])
+    return int(np.max(_run_lengths(grid, np.bincount(cid, minlength=grid.count), np)[0]))
 
 
 def _row_candidates(grid: CellGrid, rows, x_rows, c_rows, x_pad, table, n: int, xp, gather):
@@ -465,18 +472,18 @@ class CellNeighborFns:
         # A row's expected neighbours: its ball's particles but itself.
         capacity = _capacity(most, density * _ball_volume(self.grid.dim, self.grid.cutoff) - 1.0,
                              self.capacity_multiplier, extra_capacity)
-        cell_capacity = _capacity(most_in_run, density * self.grid.run_volume(), self.capacity_multiplier,
-                                  extra_capacity)
-        capacity, cell_capacity = max(capacity, int(at_least[0])), max(cell_capacity, int(at_least[1]))
+        run_capacity = _capacity(most_in_run, density * self.grid.run_volume(), self.capacity_multiplier,
+                                 extra_capacity)
+        capacity, run_capacity = max(capacity, int(at_least[0])), max(run_capacity, int(at_least[1]))
         if not on_host:
-            idx, code = self._build(x, cell_capacity, capacity)
-            return self._list(idx, x, code, cell_capacity, capacity)
-        # No row holds more than ``most`` <= ``capacity`` pairs and no cell more than
-        # ``most_in_run`` <= ``cell_capacity`` particles: the cut loses none and nothing
+            idx, code = self._build(x, run_capacity, capacity)
+            return self._list(idx, x, code, run_capacity, capacity)
+        # No row holds more than ``most`` <= ``capacity`` pairs and no run more than
+        # ``most_in_run`` <= ``run_capacity`` particles: the cut loses none and nothing
         # overflowed.
         idx = rows_of(capacity)
         x = x if isinstance(x, jax.Array) else jax.device_put(x_host)
-        return self._list(jax.device_put(idx), x, jax.device_put(np.zeros((), np.uint8)), cell_capacity, capacity)
+        return self._list(jax.device_put(idx), x, jax.device_put(np.zeros((), np.uint8)), run_capacity, capacity)
 
     def update(self, x, nbrs: partition.NeighborList, **unused) -> partition.NeighborList:
         """The list at positions ``x``: rebuilt when a particle has moved half the skin since
@@ -491,10 +498,10 @@ class CellNeighborFns:
 
         return jax.lax.cond(moved, rebuild, lambda nb: nb, nbrs)
 
-    def _list(self, idx, x, code, cell_capacity, capacity):
+    def _list(self, idx, x, code, run_capacity, capacity):
         return partition.NeighborList(
             idx=idx, reference_position=x, error=partition.PartitionError(code),
-            cell_list_capacity=cell_capacity, max_occupancy=capacity,
+            cell_list_capacity=run_capacity, max_occupancy=capacity,
             format=partition.NeighborListFormat.Dense, cell_size=None, cell_list_fn=None,
             update_fn=self.update,
         )
