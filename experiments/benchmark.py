@@ -148,7 +148,7 @@ def bench_tgv_3d(nx, n_steps=5, repeats=3):
     return dict(scene="taylor_green_3d", nx=nx, particles=n, steps=steps,
                 particle_steps_per_s=steps * n / (float(np.median(long)) - float(np.median(short))),
                 compile_time_s=compile_time, peak_rss_bytes=_peak_rss(),
-                neighbor_regrowths=run.neighbor_regrowths, skin=js.NeighborConfig().skin)
+                neighbor_regrowths=run.neighbor_regrowths, skin=js.neighbors.SKIN[3])
 
 
 NUMBA_SCRIPT = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "bench", "limit_numba.py")
@@ -235,7 +235,7 @@ def bench_dam_break_2d(n_per_a=50, T_end=3.0, cfl=None, skin=None, t_end_s=None)
     scene = js.scenes.dam_break(dx=1.0 / n_per_a, dtype=np.float32)
     if cfl is not None:
         scene = scene.replace(params=scene.params.replace(cfl=cfl))
-    neighbors = js.NeighborConfig() if skin is None else js.NeighborConfig(skin=skin)
+    neighbors = js.NeighborConfig(skin=skin).for_dim(2)
     if t_end_s is not None:
         T_end = t_end_s / scene.meta["time_scale"]
     t_end = T_end * scene.meta["time_scale"]
@@ -383,7 +383,7 @@ def table(data) -> str:
 
     for r in data.get("dam_break", []):
         if "T_end" in r:
-            setting = ("defaults" if r["cfl"] == 0.125 and r["skin"] == js.NeighborConfig().skin
+            setting = ("defaults" if r["cfl"] == 0.125 and r["skin"] == js.neighbors.SKIN[2]
                        else f"cfl {r['cfl']}, skin {r['skin']} h")
             runs = ", ".join(f"{w:.1f}" for w in r["wall_time_s_runs"])
             dams.append(f"| dam break 2D, dx = a/{round(1 / r['dx_over_a'])}, to T = {r['T_end']:g}, {setting} | "
@@ -396,7 +396,7 @@ def table(data) -> str:
             "| numba step (2D, nx = 200) right after, M/s |",
             "| --- | --- | --- | --- | --- | --- | --- |"]
     # Rows stored without the skin they ran with, or with another one, are not the code's.
-    for r in (r for r in data.get("taylor_green_3d", []) if r.get("skin") == js.NeighborConfig().skin):
+    for r in (r for r in data.get("taylor_green_3d", []) if r.get("skin") == js.neighbors.SKIN[3]):
         tgv3.append(f"| Taylor–Green 3D, seed physics, nx = {r['nx']} | {r['particles']:,} | "
                     f"{r['particle_steps_per_s'] / 1e6:.2f} | {r.get('neighbor_regrowths', '–')} | "
                     f"{r['compile_time_s']:.1f} s | {_memory(r)} | {reference(r)} |")

@@ -21,7 +21,9 @@ from jaxsph.neighbors import gather, gather_vector, own, pair_difference, pair_s
 __all__ = [
     "concentration_gradient",
     "continuity_divergence_rate",
+    "continuity_pairs",
     "continuity_rate",
+    "density_diffusion_pairs",
     "density_diffusion_rate",
     "density_summation",
 ]
@@ -35,9 +37,14 @@ def density_summation(pairs, m, kernel, h, w=None):
     return m_a * kernel.w(jnp.zeros_like(m_a), h) + jnp.sum(w * gather(m, pairs.idx), axis=1)
 
 
+def continuity_pairs(pairs, grad_w, m, v):
+    """Pair terms ``[rows, k]`` of the continuity rate: m_b (v_a − v_b)·∇_a W_ab."""
+    return gather(m, pairs.idx) * pair_difference(v, pairs).dot(grad_w)
+
+
 def continuity_rate(pairs, grad_w, m, v):
     """dρ_a/dt = Σ_b m_b (v_a − v_b)·∇_a W_ab; ``grad_w`` is a `PairVec`, zero where masked."""
-    return jnp.sum(gather(m, pairs.idx) * pair_difference(v, pairs).dot(grad_w), axis=1)
+    return jnp.sum(continuity_pairs(pairs, grad_w, m, v), axis=1)
 
 
 def continuity_divergence_rate(pairs, grad_w, m, rho, v):
@@ -119,6 +126,21 @@ def delta_plus_gradient(pairs, grad_w, w, m, rho, kernel, h, surface: bool = Tru
     return jnp.where((lam < SURFACE_LAMBDA)[:, None], 0.0, shift)
 
 
+def density_diffusion_pairs(pairs, f_ab, m, rho, kind, params, c0, gravity=None):
+    """Pair terms ``[rows, k]`` of the δ-SPH density diffusion (`density_diffusion_rate`):
+    δ h_s c0 · 2 (m_b/ρ_b) ψ_ab f_ab r²/(r² + εh²) over fluid neighbours b. The rows of
+    non-fluid particles are not masked here; `density_diffusion_rate` masks their sums."""
+    psi = own(rho, pairs)[:, None] - gather(rho, pairs.idx)
+    if gravity is not None:
+        g = jnp.asarray(gravity, rho.dtype)
+        psi = psi - params.rho0 / (c0 * c0) * pairs.dx.dot(g)
+    h = params.h
+    r2 = pairs.r**2
+    weight = gather(m / rho, pairs.idx) * f_ab * r2 / (r2 + params.eps * h * h)
+    weight = jnp.where(gather(kind == FLUID, pairs.idx), weight, 0.0)
+    return (params.delta * h * c0) * (weight * psi)  # δ · h_s c0 · 2, h_s = h/2
+
+
 def density_diffusion_rate(pairs, f_ab, m, rho, kind, params, c0, gravity=None):
     """δ-SPH density diffusion D_a = δ h_s c0 ∇²ρ (Molteni & Colagrossi 2009), ``[n]``.
 
@@ -135,14 +157,5 @@ def density_diffusion_rate(pairs, f_ab, m, rho, kind, params, c0, gravity=None):
       params: `Params` (h, eps, delta, rho0); c0: reference sound speed (scalar).
       gravity: body-force vector ``[d]`` or None.
     """
-    fluid = kind == FLUID
-    psi = own(rho, pairs)[:, None] - gather(rho, pairs.idx)
-    if gravity is not None:
-        g = jnp.asarray(gravity, rho.dtype)
-        psi = psi - params.rho0 / (c0 * c0) * pairs.dx.dot(g)
-    h = params.h
-    r2 = pairs.r**2
-    weight = gather(m / rho, pairs.idx) * f_ab * r2 / (r2 + params.eps * h * h)
-    weight = jnp.where(gather(fluid, pairs.idx), weight, 0.0)
-    lap = 2.0 * jnp.sum(weight * psi, axis=1)
-    return jnp.where(own(fluid, pairs), params.delta * 0.5 * h * c0 * lap, 0.0)
+    rate = jnp.sum(density_diffusion_pairs(pairs, f_ab, m, rho, kind, params, c0, gravity), axis=1)
+    return jnp.where(own(kind == FLUID, pairs), rate, 0.0)

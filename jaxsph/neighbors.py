@@ -30,6 +30,7 @@ from jaxsph.errors import ConfigError
 __all__ = [
     "BUILDS",
     "NeighborConfig",
+    "SKIN",
     "NeighborFn",
     "PairVec",
     "Pairs",
@@ -135,13 +136,15 @@ class NeighborConfig:
     Attributes:
       skin: skin as a fraction of h; pairs closer than (1 + skin)·h are listed and the list is
         rebuilt once a particle has moved skin·h/2. A larger skin means fewer rebuilds but
-        more pairs per step (``experiments/benchmark.py`` measures the trade-off).
+        more pairs per step. None (the default) is `SKIN` [dim]: 0.2 in 1D and 2D, where a
+        rebuild costs a few steps, 0.3 in 3D, where it costs more (docs/architecture.md,
+        The neighbour build). `for_dim` gives the config with the skin set.
       capacity_multiplier: head-room of the list over the occupancy found at allocation.
       build: ``"cells"`` (`jaxsph.cell_list`: the candidates of one block of rows at a time)
         or ``"jax_md"`` (jax-md's dense cell-list build: every particle's candidates at once).
     """
 
-    skin: float = 0.3
+    skin: float | None = None
     capacity_multiplier: float = 1.25
     build: str = "cells"
 
@@ -150,13 +153,22 @@ class NeighborConfig:
             raise ConfigError(f"NeighborConfig.build: must be one of {BUILDS}, got {self.build!r}")
         for name, lower, upper in (("skin", 0.0, 2.0), ("capacity_multiplier", 1.0, 100.0)):
             value = getattr(self, name)
+            if name == "skin" and value is None:
+                continue
             ok = (not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.integer, np.floating))
                   and np.isfinite(value) and lower <= value <= upper)
             if not ok:
                 raise ConfigError(f"NeighborConfig.{name}: must be a number in [{lower:g}, {upper:g}], got {value!r}")
 
 
+    def for_dim(self, dim: int) -> NeighborConfig:
+        """This config with the skin set: its own, or `SKIN` [dim] where it is None."""
+        return self if self.skin is not None else dataclasses.replace(self, skin=SKIN[dim])
+
+
 BUILDS = ("cells", "jax_md")
+SKIN = {1: 0.2, 2: 0.2, 3: 0.3}
+"""The default skin per dimension (`NeighborConfig.skin` None)."""
 
 
 class NeighborFn:

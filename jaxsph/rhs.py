@@ -204,12 +204,17 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
             drho = jnp.zeros_like(rho)
         else:
             def rate(d):
-                out = terms.density.rate(on(d))
-                if model.density_diffusion:
-                    c0 = eos_lib.sound_speed(model.eos, params.rho0, params)
-                    g = params.gravity if model.gravity else None
-                    out = out + density_lib.density_diffusion_rate(d.pairs, d.f_ab, m, rho, kind, params, c0, g)
-                return out
+                if not model.density_diffusion:
+                    return terms.density.rate(on(d))
+                c0 = eos_lib.sound_speed(model.eos, params.rho0, params)
+                g = params.gravity if model.gravity else None
+                if terms.density.rate_pairs is None:
+                    return terms.density.rate(on(d)) + density_lib.density_diffusion_rate(
+                        d.pairs, d.f_ab, m, rho, kind, params, c0, g)
+                # One sum over the slots of both terms' pair contributions (see forces.sum_pairs);
+                # the rows of non-fluid particles are zeroed below.
+                diffusion = density_lib.density_diffusion_pairs(d.pairs, d.f_ab, m, rho, kind, params, c0, g)
+                return jnp.sum(terms.density.rate_pairs(on(d)) + diffusion, axis=1)
 
             drho = place(over_rows(rate, force_rows), force_rows, jnp.zeros_like(rho))
             drho = jnp.where(fluid, drho, 0.0)

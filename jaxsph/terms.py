@@ -140,10 +140,13 @@ class DensityMethod:
     """How ρ is obtained: ``summation(ctx) -> ρ [n]`` over all rows, or the continuity
     ``rate(ctx) -> dρ/dt [rows]`` over the rows of ``ctx.block``, with the velocity
     ``Model.density_velocity`` names: the one the particles move with (``ctx.v_move``) or
-    the fluid's (``ctx.v``)."""
+    the fluid's (``ctx.v``). ``rate_pairs(ctx) -> [rows, k]``, where given, is the rate's
+    terms per pair (their sum over the slots is ``rate``): with δ-SPH diffusion the
+    right-hand side adds the diffusion's pair terms to them and sums once."""
 
     summation: Callable | None = None
     rate: Callable | None = None
+    rate_pairs: Callable | None = None
     needs_w: bool = False
     row_block: bool = False
     row_local: bool = False
@@ -245,6 +248,11 @@ def _continuity(ctx):
     return density_lib.continuity_rate(b.pairs, b.grad_w, ctx.m, _density_velocity(ctx))
 
 
+def _continuity_pairs(ctx):
+    b = ctx.block
+    return density_lib.continuity_pairs(b.pairs, b.grad_w, ctx.m, _density_velocity(ctx))
+
+
 def _continuity_divergence(ctx):
     b = ctx.block
     return density_lib.continuity_divergence_rate(b.pairs, b.grad_w, ctx.m, ctx.rho, _density_velocity(ctx))
@@ -344,7 +352,7 @@ def _delta_plus_drift(v_half, shift, params, dt):
 
 DENSITY = Registry("DENSITY", {
     "summation": DensityMethod(summation=_summation, needs_w=True, row_local=True),
-    "continuity": DensityMethod(rate=_continuity, row_block=True, row_local=True),
+    "continuity": DensityMethod(rate=_continuity, rate_pairs=_continuity_pairs, row_block=True, row_local=True),
     "continuity_divergence": DensityMethod(rate=_continuity_divergence, row_block=True, row_local=True),
 })
 

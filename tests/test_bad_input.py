@@ -118,10 +118,11 @@ def test_output_checked_before_the_run(tg, tmp_path):
 
 
 def test_a_domain_whose_neighbour_grid_is_too_large_is_refused(tg):
-    # 64 particles in a 1,000 × 1,000 periodic box: (1,000 / (1.3 h))² cells.
+    # 64 particles in a 1,000 × 1,000 periodic box: (1,000 / (1.2 h))² cells (the 2D skin 0.2 h).
     huge = tg.replace(domain=js.Domain((0.0, 0.0), (1000.0, 1000.0), (True, True)))
-    with pytest.raises(js.ConfigError, match=r"domain: its neighbour grid would have [\d,]+ cells of side "
-                                             r"h·\(1 \+ skin\) = 0.325 \(at most 4,194,304\); shrink the domain"):
+    assert js.neighbors.SKIN[2] == 0.2 and float(tg.params.h) == 0.25
+    with pytest.raises(js.ConfigError, match=r"domain: its neighbour grid would have 11,108,889 cells of side "
+                                             r"h·\(1 \+ skin\) = 0.3 \(at most 4,194,304\); shrink the domain"):
         js.simulate(huge, 0.1)
 
 

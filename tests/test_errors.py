@@ -147,8 +147,8 @@ def test_bad_n_frames(scene, n_frames):
 
 
 def test_cutoff_larger_than_half_the_periodic_box(scene):
-    with pytest.raises(js.ConfigError, match=r"cut-off h·\(1 \+ skin\) = 0.52 must be below half the periodic box"):
-        js.simulate(_with_params(scene, h=0.4), 0.1)
+    with pytest.raises(js.ConfigError, match=r"cut-off h·\(1 \+ skin\) = 0.54 must be below half the periodic box"):
+        js.simulate(_with_params(scene, h=0.45), 0.1)
 
 
 def test_bad_domain():

@@ -138,6 +138,21 @@ def test_a_split_grid_too_large_falls_back_to_cells_of_the_cut_off():
     assert CellGrid.make(box, periodic, cutoff, split).count > cell_list.FINE_CELLS
 
 
+def test_the_default_skin_is_the_dimensions_and_a_given_one_is_kept(tgv_small):
+    """`NeighborConfig` with no skin takes `neighbors.SKIN` [dim] (0.2 in 2D, 0.3 in 3D) in
+    the simulation, its list's cut-off and its rebuild threshold; a skin given is kept."""
+    assert js.NeighborConfig().skin is None
+    assert js.neighbors.SKIN[2] == 0.2 and js.neighbors.SKIN[3] == 0.3
+    assert js.NeighborConfig().for_dim(3).skin == 0.3
+    assert js.NeighborConfig(skin=0.45, build="jax_md").for_dim(2) == js.NeighborConfig(skin=0.45, build="jax_md")
+    h = float(tgv_small.params.h)
+    for neighbors, skin in ((None, 0.2), (js.NeighborConfig(skin=0.4), 0.4)):
+        sim = js.make_simulation(tgv_small, neighbors)
+        assert sim.neighbors.skin == skin
+        assert sim.neighbor_fn._fns.grid.cutoff == pytest.approx(h * (1 + skin))
+        assert sim.neighbor_fn._fns.threshold_sq == pytest.approx((0.5 * skin * h) ** 2)
+
+
 @pytest.mark.parametrize("case", ["walled 2D", "thin periodic strip", "box 3D"])
 def test_allocation_on_the_host_equals_measuring_then_building(case):
     """A list built on the host at its widest while it is measured, then cut to the capacity,

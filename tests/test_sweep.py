@@ -188,12 +188,14 @@ def test_a_vectorised_group_goes_on_where_one_member_overflowed_and_the_other_ha
     stiff one and a soft one that takes a quarter of its steps, with rows cut to six slots
     above the fullest row of the start: the stiff member's list overflows after the soft one
     has reached the frame. The group goes on from there: the soft member takes no step more,
-    and both end as with an ample list (the same steps to the same time, the same state)."""
+    and both end as with an ample list (the same steps to the same time, the same state).
+    The skin is fixed at 0.3 h, where that is the order of events."""
     scene = js.scenes.dam_break(dx=1 / 10, dtype=np.float64)
     stiffness = float(scene.params.stiffness)
     params = member_params(scene.params, stiffness=[16.0 * stiffness, stiffness])
     members = Members(2)
-    sim = make_simulation(scene.replace(params=jax.tree_util.tree_map(lambda a: a[0], params)), members=members)
+    sim = make_simulation(scene.replace(params=jax.tree_util.tree_map(lambda a: a[0], params)),
+                          js.NeighborConfig(skin=0.3), members=members)
     state, _ = sim.prepare(scene.state, scene.params)
     group_params = members.shard(jax.tree_util.tree_map(np.asarray, params))
     carry = sim.init(state, group_params, sim.allocate(state.x))

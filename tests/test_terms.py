@@ -80,3 +80,31 @@ def test_a_registry_refuses_a_silent_overwrite(monkeypatch):
     assert js.terms.VISCOSITY["mine"].pairs is _damping
     with pytest.raises(js.ConfigError, match="non-empty string"):
         js.terms.VISCOSITY.register("", js.terms.Viscosity(_damping))
+
+
+def _continuity_by_rows(ctx):
+    """The continuity rate as a whole-row sum only (no ``rate_pairs``)."""
+    b = ctx.block
+    return js.density.continuity_rate(b.pairs, b.grad_w, ctx.m, ctx.v)
+
+
+def test_the_density_rate_summed_once_with_the_diffusion_equals_the_two_sums(monkeypatch):
+    """With δ-SPH diffusion the built-in continuity method's pair terms and the diffusion's
+    are summed once over the slots; a method that gives only the row sums takes the two
+    sums apart. The density rates of a dam break agree to rounding (float64)."""
+    monkeypatch.setitem(js.terms.DENSITY, "continuity_rows",
+                        js.terms.DensityMethod(rate=_continuity_by_rows, row_block=True, row_local=True))
+    scene = js.scenes.dam_break(dx=1 / 10, dtype=np.float64)
+    assert scene.model.density == "continuity" and scene.model.density_diffusion
+    x = np.asarray(scene.state.x)
+    v = 0.3 * np.stack([np.sin(3.0 * x[:, 1]), np.cos(2.0 * x[:, 0])], axis=1)
+    rho = np.asarray(scene.state.rho) * (1.0 + 0.002 * np.sin(5.0 * x[:, 0] + x[:, 1]))
+    rates = []
+    for density in ("continuity", "continuity_rows"):
+        sim = js.make_simulation(scene.replace(model=scene.model.replace(density=density)))
+        state, params = sim.prepare(scene.state.replace(v=v, rho=rho), scene.params)
+        rates.append(np.asarray(sim.derivatives(state, params).drho))
+    fluid = np.asarray(scene.state.kind) == js.FLUID
+    scale = np.max(np.abs(rates[1][fluid]))
+    assert scale > 0 and np.all(rates[1][~fluid] == 0) and np.all(rates[0][~fluid] == 0)
+    np.testing.assert_allclose(rates[0], rates[1], rtol=0, atol=1e-12 * scale)

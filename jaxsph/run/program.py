@@ -479,7 +479,7 @@ def make_simulation(scene, neighbors: NeighborConfig | None = None, *, members: 
       neighbors: `NeighborConfig` (skin and capacity head-room).
       members: group a sweep's members (`Members`); None for one run.
     """
-    neighbors = neighbors or NeighborConfig()
+    neighbors = (neighbors or NeighborConfig()).for_dim(scene.model.dim)
     dtype = np.dtype(np.asarray(scene.state.x).dtype)
     h = float(np.asarray(scene.params.h).reshape(-1)[0])
     sp = make_space(scene.domain, h * (1 + neighbors.skin), dtype)

@@ -285,7 +285,7 @@ def rollout(
     # The neighbour list is allocated from the scene's concrete state even when rollout is
     # traced (under jit or grad), so that its capacity is a Python int.
     with jax.ensure_compile_time_eval():
-        sim = make_simulation(scene, NeighborConfig(neighbors.skin, capacity_factor))
+        sim = make_simulation(scene, dataclasses.replace(neighbors, capacity_multiplier=capacity_factor))
         host_state, host_params = sim.prepare(scene.state, scene.params)
         nbrs = sim.allocate(host_state.x)
     params = host_params if params is None else params

@@ -206,7 +206,7 @@ def validate(scene, t_end=None, n_frames=None, neighbors: NeighborConfig | None 
     nb = neighbors or NeighborConfig()
     if not isinstance(nb, NeighborConfig):
         raise ConfigError(f"neighbors: must be a NeighborConfig, got {nb!r}")
-    cutoff = h * (1 + nb.skin)
+    cutoff = h * (1 + nb.for_dim(dim).skin)
     lower, upper = np.asarray(domain.lower), np.asarray(domain.upper)
     closed = ~np.asarray(domain.periodic)
     fluid = kind == FLUID
