@@ -30,10 +30,10 @@ from jaxsph.errors import ConfigError
 __all__ = [
     "BUILDS",
     "NeighborConfig",
-    "SKIN",
     "NeighborFn",
     "PairVec",
     "Pairs",
+    "SKIN",
     "Space",
     "allocate",
     "clamped",
@@ -159,7 +159,6 @@ class NeighborConfig:
                   and np.isfinite(value) and lower <= value <= upper)
             if not ok:
                 raise ConfigError(f"NeighborConfig.{name}: must be a number in [{lower:g}, {upper:g}], got {value!r}")
-
 
     def for_dim(self, dim: int) -> NeighborConfig:
         """This config with the skin set: its own, or `SKIN` [dim] where it is None."""
