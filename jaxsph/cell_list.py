@@ -61,6 +61,12 @@ lattice lines, 28 particles against 11 on average, and its capacity undoes the g
 grids keep cells of side cut-off, in runs of 3."""
 FINE_CELLS = 1 << 22
 """The most cells a split grid may have; a larger one has cells of side cut-off."""
+THIN_RUN_ROOM = 1.5
+"""Room for this many times a uniform fluid's count in a run of a split grid (2D: a box half
+a cut-off wide and 2.5 long), on top of two standard deviations of a Poisson count. A thin
+run's count strays further than a ball's: in 2D dam breaks at a/20 to a/80 the fullest run
+held 27–29 particles against a uniform 16.3 (1.65–1.78 times), in Taylor–Green flows
+1.44–1.48 times; the runs of a grid of whole cells keep room for the uniform count."""
 REUSE_BYTES = 1 << 27
 """`CellNeighborFns.allocate` keeps its last list up to this size, and hands it out again for
 the same positions and capacities."""
@@ -353,10 +359,12 @@ def host_build(grid: CellGrid, x: np.ndarray, run_capacity: int, candidates: int
     return rows_of, most, density
 
 
-def _capacity(measured: int, expected: float, multiplier: float, extra: int) -> int:
-    """Room for ``multiplier`` × the ``measured`` occupancy (jax-md's rule) and for an
-    ``expected`` one plus two standard deviations of a Poisson count, whichever is larger."""
-    return max(1, int(measured * multiplier + extra), math.ceil(expected + 2.0 * math.sqrt(max(expected, 0.0)) + extra))
+def _capacity(measured: int, expected: float, multiplier: float, extra: int, room: float = 1.0) -> int:
+    """Room for ``multiplier`` × the ``measured`` occupancy (jax-md's rule) and for ``room``
+    × an ``expected`` one plus two standard deviations of a Poisson count, whichever is
+    larger."""
+    return max(1, int(measured * multiplier + extra),
+               math.ceil(room * expected + 2.0 * math.sqrt(max(expected, 0.0)) + extra))
 
 
 def _row_prefix_count(mask, run_capacity: int):
@@ -473,7 +481,7 @@ class CellNeighborFns:
         capacity = _capacity(most, density * _ball_volume(self.grid.dim, self.grid.cutoff) - 1.0,
                              self.capacity_multiplier, extra_capacity)
         run_capacity = _capacity(most_in_run, density * self.grid.run_volume(), self.capacity_multiplier,
-                                 extra_capacity)
+                                 extra_capacity, room=THIN_RUN_ROOM if self.grid.split > 1 else 1.0)
         capacity, run_capacity = max(capacity, int(at_least[0])), max(run_capacity, int(at_least[1]))
         if not on_host:
             idx, code = self._build(x, run_capacity, capacity)

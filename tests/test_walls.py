@@ -484,6 +484,16 @@ def test_dam_break_front_follows_martin_moyce(dam_break_default):
 
 
 @pytest.mark.slow
+def test_dam_break_list_allocated_at_rest_holds_the_whole_flow(dam_break_default):
+    """The list allocated on the column at rest has room for the collapse, the impact and the
+    run-up to T = 5: its runs of half-size cells, whose fullest count in this flow is about 1.7
+    times a uniform fluid's, never overflow, so the loop compiles once."""
+    scene, res = dam_break_default
+    assert res.status.ok
+    assert res.neighbor_regrowths == 0
+
+
+@pytest.mark.slow
 def test_dam_break_survives_the_far_wall_impact(dam_break_default):
     """Through the impact on the far wall (T ≈ 3.3) to T = 5: no failure, no particle through a
     wall, the front held at the wall, and a sheet running up it."""
