@@ -279,17 +279,27 @@ def test_keep_frames_false_holds_the_last_frame_and_writes_them_all(tgv_small, t
     np.testing.assert_array_equal(res.frames.x[0], full.frames.x[-1])
 
 
+def _default_sigint():
+    """SIGINT back to its default action in a child process (a shell without job control
+    starts background commands with SIGINT ignored, and children inherit that)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_in_the_loop_waits_for_the_frame_boundary_and_a_second_one_raises():
     from jaxsph.run.driver import interrupts_at_frame_boundaries
 
-    with interrupts_at_frame_boundaries() as interrupted:
-        os.kill(os.getpid(), signal.SIGINT)
-        time.sleep(0.05)
-        assert interrupted.is_set()
-        with pytest.raises(KeyboardInterrupt):
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)  # Python's own handler
+    try:
+        with interrupts_at_frame_boundaries() as interrupted:
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.05)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+            assert interrupted.is_set()
+            with pytest.raises(KeyboardInterrupt):
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, inherited)
 
 
 def test_ctrl_c_exits_130_with_one_line_and_the_run_resumes(tmp_path):
@@ -298,7 +308,8 @@ def test_ctrl_c_exits_130_with_one_line_and_the_run_resumes(tmp_path):
             "--t-end", "0.6", "--frames", "121", "--checkpoint", "--quiet", "--no-render", "--no-files",
             "--out", str(out)]
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
     deadline = time.time() + 240
     while time.time() < deadline and proc.poll() is None:
         try:
