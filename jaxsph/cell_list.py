@@ -42,7 +42,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxsph._jax_md import partition
 
-__all__ = ["CellGrid", "CellNeighborFns", "build", "clamped", "count_neighbors", "host_build", "run_counts", "take"]
+__all__ = ["CellGrid", "CellNeighborFns", "build", "clamped", "count_neighbors", "host_build", "run_counts", "stable_order",
+           "take"]
 
 _PEC = partition.PartitionErrorCode
 BLOCK_CANDIDATES = 1 << 19
@@ -247,11 +248,38 @@ def _host_take(a, i):
     return a[np.minimum(i, a.shape[0] - 1)]
 
 
+def stable_order(keys, bound: int):
+    """``jnp.argsort(keys, stable=True)`` (int32) of integer ``keys`` ``[n]`` in [0, ``bound``),
+    as a least-significant-digit radix sort whose passes are sorts of one uint32 key each.
+
+    A pass packs a digit of the keys above each particle's position in the current order
+    (log2 n bits) and sorts those packed keys: they are distinct, so the order is the stable
+    one, and the position is read back from the low bits. As many passes as the keys' bits
+    need digits of 32 − log2 n bits (one pass where both fit in 32 bits; at a million
+    particles, two for up to 2^24 keys). XLA:CPU sorts one key with the type's own comparison,
+    where an argsort sorts a key and an index through a comparison routine called per pair
+    (docs/architecture.md, The neighbour build)."""
+    n = keys.shape[0]
+    position_bits = max(1, (n - 1).bit_length())  # at most 31: the list's indices are int32
+    key_bits = max(1, (int(bound) - 1).bit_length())
+    passes = -(-key_bits // (32 - position_bits))
+    digit_bits = -(-key_bits // passes)
+    position = jnp.arange(n, dtype=jnp.uint32)
+    low = jnp.uint32((1 << position_bits) - 1)
+    order = jnp.arange(n, dtype=jnp.int32)
+    current = keys.astype(jnp.uint32)  # the keys in the current order
+    for p in range(passes):
+        digit = (current >> (p * digit_bits)) & jnp.uint32((1 << digit_bits) - 1)
+        moved = jax.lax.sort((digit << position_bits) | position) & low  # positions, stably sorted by digit
+        order, current = take(order, moved), take(current, moved)
+    return order
+
+
 def _sorted_cells(grid: CellGrid, x, run_capacity: int):
     """Cell coordinates, cell order of the particles, the run table and its largest count."""
     ci = grid.cell_of(x)
     cid = grid.linear(ci)
-    order = jnp.argsort(cid, stable=True).astype(jnp.int32)
+    order = stable_order(cid, grid.count)
     counts = jnp.zeros(grid.count, jnp.int32).at[cid].add(1)
     return (ci, order) + _run_table(grid, order, counts, run_capacity, x.shape[0], jnp, _take)
 

@@ -11,7 +11,7 @@ import pytest
 
 import jaxsph as js
 from jaxsph._jax_md import partition
-from jaxsph.cell_list import CellGrid, CellNeighborFns, host_build, run_counts
+from jaxsph.cell_list import CellGrid, CellNeighborFns, host_build, run_counts, stable_order
 from jaxsph.neighbors import make_neighbor_fn, make_space, to_box
 
 
@@ -120,6 +120,20 @@ def test_every_split_of_the_cells_lists_the_pairs_brute_force_finds(split):
         np.testing.assert_array_equal(rebuilt.idx, allocated.idx, err_msg=case)
         exact, tie = _brute_force(np.asarray(xb, float), sp.box, np.asarray(domain.periodic), h + skin)
         assert _pairs(allocated.idx, len(x)) - tie == exact - tie, case
+
+
+@pytest.mark.parametrize("n, bound", [(1, 1), (7, 3), (5000, 40000), (70000, 1 << 20), (70000, 1 << 31)])
+def test_the_radix_cell_order_is_the_stable_argsort(n, bound):
+    """`stable_order` (one pass, two and three passes of one-key sorts: 13, 20 and 31 key bits
+    beside 1 to 17 position bits) is numpy's stable argsort, ties in index order, also for
+    keys that are mostly equal and for keys already sorted."""
+    rng = np.random.default_rng(n)
+    order = jax.jit(stable_order, static_argnums=1)
+    for keys in (rng.integers(0, bound, n), rng.integers(0, 3, n) * (bound // 3), np.sort(rng.integers(0, bound, n))):
+        keys = keys.astype(np.int32)
+        got = np.asarray(order(jnp.asarray(keys), bound))
+        assert got.dtype == np.int32
+        np.testing.assert_array_equal(got, np.argsort(keys, kind="stable"))
 
 
 def test_a_split_grid_too_large_falls_back_to_cells_of_the_cut_off():
