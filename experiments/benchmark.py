@@ -8,9 +8,10 @@ neighbour-list regrowths of a run, the compile time of the first run, and the sh
 step spent on the neighbour list (the skin check plus the rebuilds it triggers), found by updating
 the list alone along the positions of a real trajectory. With ``--numba-python`` (an
 interpreter that has numba) it runs the hand-written numba step of the same physics
-(``--numba-script``, ``limit_numba.py``) right after each float32 size from nx = 100 and
-records the ratio: this machine drifts within the hour, so only a ratio taken in the same
-run counts.
+(``--numba-script``, ``limit_numba.py``) right before and right after each float32 size
+from nx = 100 and records the ratio to the geometric mean of the two: this machine drifts
+within minutes, so only a ratio taken in the same run counts, and the two numba rates show
+how far it drifted while jaxsph ran.
 
     python experiments/benchmark.py            # all sizes (about 15 minutes on 2 cores)
     python experiments/benchmark.py --quick    # nx = 50, 100 only; sweeps of 1 and 4 members
@@ -34,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import time
@@ -354,13 +356,15 @@ def table(data) -> str:
     script's start (each table one run of its part)."""
     info = data["info"]
     rows = ["| case | particles | M particle-steps/s (warm runs) | ns per particle-step | steps alone, M/s "
-            "| numba step, M/s | jaxsph / numba (warm runs) | jaxsph / numba (steps alone) "
+            "| numba step, M/s (before, after) | jaxsph / numba (warm runs) | jaxsph / numba (steps alone) "
             "| list regrowths in a run | fixed cost of a call | compiling |",
             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in data.get("taylor_green", []):
         alone = f"{r['step_particle_steps_per_s'] / 1e6:.2f}" if "step_particle_steps_per_s" in r else "–"
+        bracket = r.get("numba_particle_steps_per_s_before_after")
+        drift = f" ({bracket[0] / 1e6:.2f}, {bracket[1] / 1e6:.2f})" if bracket else ""
         numba = ("– | – | –" if "ratio_to_numba" not in r else
-                 f"{r['numba_particle_steps_per_s'] / 1e6:.2f} | {r['ratio_to_numba']:.2f} | "
+                 f"{r['numba_particle_steps_per_s'] / 1e6:.2f}{drift} | {r['ratio_to_numba']:.2f} | "
                  + (f"{r['step_ratio_to_numba']:.2f}" if "step_ratio_to_numba" in r else "–"))
         overhead = f"{r['call_overhead_s']:.2f} s" if "call_overhead_s" in r else "–"
         rows.append(f"| Taylor–Green 2D, seed physics, nx = {r['nx']}, {r['dtype']}, {r['steps']} steps | "
@@ -443,7 +447,8 @@ def table(data) -> str:
             "before allocated at the same positions; the fixed cost of a call, from runs of half the steps, is "
             "included in the rate and given apart; the steps alone are the long runs' steps beyond the "
             "short runs' over the difference of their times, so that the fixed cost cancels as it does in "
-            "the numba step's own rate), and the hand-written numba step of the same physics (`limit_numba.py`) run right after each size:\n\n"
+            "the numba step's own rate), and the hand-written numba step of the same physics (`limit_numba.py`) "
+            "run right before and right after each size (the geometric mean of the two, each in brackets):\n\n"
             + "\n".join(rows)
             + "\n\nSweeps (`--only sweep`): warm runs of the compiled loop, compilation apart:\n\n"
             + "\n".join(sweeps)
@@ -513,18 +518,24 @@ def main(argv=None):
             for nx, steps in sizes:
                 if dtype == np.float64 and nx > 400:
                     continue
+                bracket = args.numba_python and dtype == np.float32 and nx >= 100
+                # The numba step right before and right after jaxsph's run of the same size, and
+                # their geometric mean as the reference: this machine drifts within minutes.
+                before = numba_reference(args.numba_python, args.numba_script, nx) if bracket else None
                 row = bench_tgv(nx, dtype, steps)
                 print(f"TGV nx={nx:4d} {row['dtype']}: {row['particles']:7d} particles, "
                       f"{row['particle_steps_per_s'] / 1e6:6.2f} M particle-steps/s, "
                       f"{row['ns_per_particle_step']:7.1f} ns/particle-step, steps alone "
                       f"{row['step_particle_steps_per_s'] / 1e6:.2f} M/s, compile {row['compile_time_s']:.1f} s, "
                       f"neighbour list {100 * row['neighbor_share']:.0f} % of the step", flush=True)
-                if args.numba_python and dtype == np.float32 and nx >= 100:
-                    # Right after jaxsph's run of the same size: this machine drifts within the hour.
-                    row["numba_particle_steps_per_s"] = numba_reference(args.numba_python, args.numba_script, nx)
+                if bracket:
+                    after = numba_reference(args.numba_python, args.numba_script, nx)
+                    row["numba_particle_steps_per_s_before_after"] = [before, after]
+                    row["numba_particle_steps_per_s"] = math.sqrt(before * after)
                     row["ratio_to_numba"] = row["particle_steps_per_s"] / row["numba_particle_steps_per_s"]
                     row["step_ratio_to_numba"] = row["step_particle_steps_per_s"] / row["numba_particle_steps_per_s"]
-                    print(f"  numba step nx={nx}: {row['numba_particle_steps_per_s'] / 1e6:.2f} M particle-steps/s, "
+                    print(f"  numba step nx={nx}: {row['numba_particle_steps_per_s'] / 1e6:.2f} M particle-steps/s "
+                          f"({before / 1e6:.2f} before, {after / 1e6:.2f} after), "
                           f"jaxsph / numba = {row['ratio_to_numba']:.2f} (warm runs), "
                           f"{row['step_ratio_to_numba']:.2f} (steps alone)", flush=True)
                 rows.append(row)
