@@ -124,9 +124,10 @@ def test_every_split_of_the_cells_lists_the_pairs_brute_force_finds(split):
 
 @pytest.mark.parametrize("n, bound", [(1, 1), (7, 3), (5000, 40000), (70000, 1 << 20), (70000, 1 << 31)])
 def test_the_radix_cell_order_is_the_stable_argsort(n, bound):
-    """`stable_order` (one pass, two and three passes of one-key sorts: 13, 20 and 31 key bits
-    beside 1 to 17 position bits) is numpy's stable argsort, ties in index order, also for
-    keys that are mostly equal and for keys already sorted."""
+    """`stable_order` is numpy's stable argsort, ties in index order, for random keys, keys
+    that are mostly equal and keys already sorted: one pass of a one-key sort (up to 16 key
+    bits beside up to 13 position bits), two passes (20 key bits beside 17) and three (31
+    beside 17)."""
     rng = np.random.default_rng(n)
     order = jax.jit(stable_order, static_argnums=1)
     for keys in (rng.integers(0, bound, n), rng.integers(0, 3, n) * (bound // 3), np.sort(rng.integers(0, bound, n))):
