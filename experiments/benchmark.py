@@ -343,6 +343,42 @@ def splishsplash_run(python, n_per_a, t_end_s, stiffness, dt, dt_max=5e-4, threa
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+NUMBA_DAM_BREAK = os.path.join(os.path.dirname(__file__), "numba_dam_break.py")
+
+
+def numba_dam_break_run(python, n_per_a, t_end_s, threads=2):
+    """One run of the hand-written numba step of the same scheme (``numba_dam_break.py`` in the
+    interpreter ``python``, which has numba) on jaxsph's ``dam_break(dx=1/n_per_a)`` to
+    ``t_end_s`` seconds: the scene's state and parameters are written here, the steps run
+    there (numba's compilation excluded from its wall time)."""
+    import subprocess
+    import tempfile
+
+    scene = js.scenes.dam_break(dx=1.0 / n_per_a, dtype=np.float32)
+    p = scene.params
+    arrays = dict(x=scene.state.x, v=scene.state.v, rho=scene.state.rho, m=scene.state.m, kind=scene.state.kind,
+                  domain_lower=scene.domain.lower, domain_upper=scene.domain.upper)
+    values = {k: float(np.asarray(getattr(p, k))) for k in ("h", "rho0", "stiffness", "exponent", "alpha", "beta",
+                                                           "eps", "delta", "cfl", "cfl_force", "rho_min_ratio")}
+    values.update(gravity_y=float(np.asarray(p.gravity)[-1]), a=float(scene.meta["a"]))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "state.npz")
+        np.savez(path, **{k: np.asarray(v) for k, v in arrays.items()}, **values)
+        proc = subprocess.run([python, NUMBA_DAM_BREAK, "--state", path, "--t-end", str(t_end_s),
+                               "--threads", str(threads)], capture_output=True, text=True, check=True)
+    row = json.loads(proc.stdout.strip().splitlines()[-1])
+    row.update(simulated_s_per_wall_s=t_end_s / row["wall_time_s"], t_end_s=t_end_s, dx_over_a=1.0 / n_per_a)
+    return row
+
+
+def numba_dam_break_median(python, n_per_a, t_end_s, repeats=3):
+    """The median of ``repeats`` runs of `numba_dam_break_run` (by wall time), with every run's time."""
+    runs = [numba_dam_break_run(python, n_per_a, t_end_s) for _ in range(repeats)]
+    row = sorted(runs, key=lambda r: r["wall_time_s"])[1 if repeats >= 3 else 0]
+    row["wall_time_s_runs"] = sorted(r["wall_time_s"] for r in runs)
+    return row
+
+
 PARTS = ("taylor_green", "taylor_green_3d", "sweep", "memory", "dam_break", "startup", "splishsplash")
 
 
@@ -393,6 +429,13 @@ def table(data) -> str:
             dams.append(f"| dam break 2D, dx = a/{round(1 / r['dx_over_a'])}, to T = {r['T_end']:g}, {setting} | "
                         f"{r['particles']:,} | {r['particle_steps_per_s'] / 1e6:.2f} | {r['wall_time_s']:.1f} s "
                         f"(median of {runs} s, fresh processes) | {r['compile_time_s']:.1f} s | {_memory(r)} | {reference(r)} |")
+            if "numba_same_scheme" in r:
+                ref = r["numba_same_scheme"]
+                runs = ", ".join(f"{w:.1f}" for w in ref["wall_time_s_runs"])
+                dams.append(f"| the same run in hand-written numba (`numba_dam_break.py`: the same scheme and step "
+                            f"rule, {ref['steps']:,} steps against {r['steps']:,}, front {ref['front']:.2f} a against "
+                            f"{r['front']:.2f} a) | {ref['particles']:,} | {ref['particle_steps_per_s'] / 1e6:.2f} | "
+                            f"{ref['wall_time_s']:.1f} s (median of {runs} s) | its compilation excluded | – | – |")
         else:
             dams.append(f"| dam break 3D, dx = a/{round(1 / r['dx_over_a'])}, cubic spline | {r['particles']:,} | "
                         f"{r['particle_steps_per_s'] / 1e6:.2f} | – | – | {_memory(r)} | {reference(r)} |")
@@ -435,6 +478,14 @@ def table(data) -> str:
                          f"{r['boundary']:,} | {r['steps']:,} | {r['steps_wall_s']:.1f} s (median of {runs} s) | "
                          f"{r['simulated_s_per_wall_s']:.3f} | {r['particle_steps_per_s'] / 1e6:.2f} | "
                          f"{'yes' if r['inside'] else 'no'} | {r['front']:.2f} a |")
+        if "numba_same_scheme" in data["splishsplash"]:
+            ref = data["splishsplash"]["numba_same_scheme"]
+            runs = ", ".join(f"{w:.1f}" for w in ref["wall_time_s_runs"])
+            lines.append(f"| jaxsph's scheme in hand-written numba (`numba_dam_break.py`, its compilation excluded) | "
+                         f"{ref['fluid']:,} + {ref['particles'] - ref['fluid']:,} | {ref['steps']:,} | "
+                         f"{ref['wall_time_s']:.1f} s (median of {runs} s) | {ref['simulated_s_per_wall_s']:.3f} | "
+                         f"{ref['particle_steps_per_s'] / 1e6:.2f} | {'yes' if ref['inside'] else 'no'} | "
+                         f"{ref['front']:.2f} a |")
         splash = ("\n\nAgainst SPlisHSPlasH (`--only splishsplash --splash-python PYTHON`, PYTHON an interpreter "
                   "with `pysplishsplash`): the dam break at dx = a/33 to t = 1 s, through the far-wall impact, "
                   "SPlisHSPlasH's WCSPH with jaxsph's Tait stiffness B = ρ0c0²/7 (the same sound speed; it "
@@ -454,7 +505,9 @@ def table(data) -> str:
             + "\n".join(sweeps)
             + "\n\nThe dam breaks (`--only dam_break`: a cold `simulate` call per fresh process, every "
             "first-call cost included), with the process's peak memory and, as this machine's speed in the "
-            "same run, the numba step at nx = 200 run right after each row:\n\n" + "\n".join(dams)
+            "same run, the numba step at nx = 200 run right after each row; the default 2D run is followed by the "
+            "same scene in a hand-written numba step of the same scheme (`experiments/numba_dam_break.py`, "
+            "three runs):\n\n" + "\n".join(dams)
             + "\n\n3D Taylor–Green (`--only taylor_green_3d`: warm steps, the medians of three runs of N and "
             "of 2N steps, a fresh process per size), with the process's peak memory and the numba step run "
             "right after each size:\n\n" + "\n".join(tgv3) + startup + splash)
@@ -581,6 +634,14 @@ def main(argv=None):
             walls = sorted(r["wall_time_s"] for r in repeats)
             dam2 = sorted(repeats, key=lambda r: r["wall_time_s"])[1]  # the median run
             dam2.update(wall_time_s_runs=walls)
+            if cfl == "default" and args.numba_python:
+                # The hand-written numba step of the same scheme on the same scene, right after.
+                dam2["numba_same_scheme"] = numba_dam_break_median(args.numba_python, 25 if args.quick else 50,
+                                                                   dam2["t_end_s"])
+                ref = dam2["numba_same_scheme"]
+                print(f"  numba step of the same scheme: {ref['wall_time_s']:.1f} s for {ref['steps']} steps "
+                      f"(runs {', '.join(f'{w:.1f}' for w in ref['wall_time_s_runs'])} s, compilation excluded), "
+                      f"front {ref['front']:.2f} a", flush=True)
             machine_reference(dam2)
             runs.append(dam2)
             print(f"dam break 2D dx=a/{round(1 / dam2['dx_over_a'])} (cfl {dam2['cfl']}, skin {dam2['skin']}): "
@@ -635,6 +696,11 @@ def main(argv=None):
                   f"{row['simulated_s_per_wall_s']:.3f} simulated s per wall s, every fluid particle in the tank: "
                   f"{row['inside']}", flush=True)
         row = dict(jaxsph=mine, splishsplash=theirs)
+        if args.numba_python:
+            row["numba_same_scheme"] = numba_dam_break_median(args.numba_python, 33, 1.0)
+            ref = row["numba_same_scheme"]
+            print(f"numba step of jaxsph's scheme: {ref['steps']} steps in {ref['wall_time_s']:.1f} s, "
+                  f"{ref['simulated_s_per_wall_s']:.3f} simulated s per wall s", flush=True)
         machine_reference(row)
         store("splishsplash", row)
     print(f"wrote {args.out}")
