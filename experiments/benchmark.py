@@ -11,7 +11,9 @@ interpreter that has numba) it runs the hand-written numba step of the same phys
 (``--numba-script``, ``limit_numba.py``) right before and right after each float32 size
 from nx = 100 and records the ratio to the geometric mean of the two: this machine drifts
 within minutes, so only a ratio taken in the same run counts, and the two numba rates show
-how far it drifted while jaxsph ran.
+how far it drifted while jaxsph ran. The same interpreter runs the default 2D dam break in a
+hand-written numba step of the same scheme (``numba_dam_break.py``) right after jaxsph's runs of
+it (``--only dam_break`` at a/50 to T = 3, ``--only splishsplash`` at a/33 to t = 1 s).
 
     python experiments/benchmark.py            # all sizes (about 15 minutes on 2 cores)
     python experiments/benchmark.py --quick    # nx = 50, 100 only; sweeps of 1 and 4 members
