@@ -73,9 +73,11 @@ def reorder(perm, src, dst):
             dst[k, f] = src[perm[k], f]
 
 
-# Columns of the state table (one row a particle, kept in cell order).
-X, Y, VX, VY, RHO, M, KIND, AX, AY = range(9)
-NCOL = 9
+# Columns of the state table (one row a particle, kept in cell order): the state and its
+# acceleration, then the pressure and what the fluid sees of a particle (ρ, p and the viscous
+# velocity: a wall's from `wall_values`, a fluid particle's own).
+X, Y, VX, VY, RHO, M, KIND, AX, AY, P, RS, PS, GX, GY = range(14)
+NCOL = 14
 
 
 @njit(inline="always")
@@ -126,32 +128,24 @@ def density_rate(s, start, ncx, ncy, K, scratch, drho):
 
 
 @njit(parallel=True, fastmath=True)
-def wall_values(s, p, start, ncx, ncy, K, scratch, rho_seen, p_seen, vv):
-    """Adami's wall pressure (floored at 0), density and no-slip ghost velocity of the wall rows;
-    fluid rows keep their own values."""
+def wall_values(s, start, ncx, ncy, K, scratch):
+    """Adami's wall pressure (floored at 0), density and no-slip ghost velocity of the wall rows
+    into the columns the fluid sees (RS, PS, GX, GY); fluid rows keep their own values."""
     zero, one, four, invh, sigma, gy = K[K_ZERO], K[K_ONE], K[K_FOUR], K[K_INVH], K[K_SIGMA], K[K_GY]
     rho0, b, gamma, pfloor = K[K_RHO0], K[K_B], K[K_GAMMA], K[K_PFLOOR]
-    cols = np.array([X, Y, VX, VY, RHO, KIND])
+    cols = np.array([X, Y, VX, VY, RHO, KIND, P])
     for cy in prange(ncy):
         buf = scratch[cy]
         for cx in range(ncx):
             c = cy * ncx + cx
-            if start[c] == start[c + 1]:
-                continue
             walls = False
             for a in range(start[c], start[c + 1]):
-                rho_seen[a], p_seen[a], vv[a, 0], vv[a, 1] = s[a, RHO], p[a], s[a, VX], s[a, VY]
+                s[a, RS], s[a, PS], s[a, GX], s[a, GY] = s[a, RHO], s[a, P], s[a, VX], s[a, VY]
                 walls = walls or s[a, KIND] == WALL
             if not walls:
                 continue
             n = gather_block(s, start, ncx, ncy, cx, cy, buf, cols)
-            # p of the candidates, and 1 for fluid ones (walls take values from fluid only)
-            m = 0
-            for ry in range(max(cy - 1, 0), min(cy + 2, ncy)):
-                for j in range(start[ry * ncx + max(cx - 1, 0)], start[ry * ncx + min(cx + 1, ncx - 1) + 1]):
-                    buf[6, m] = p[j]
-                    m += 1
-            for j in range(n):
+            for j in range(n):  # walls take their values from fluid neighbours only
                 buf[5, j] = one if buf[5, j] == FLUID else zero
             for a in range(start[c], start[c + 1]):
                 if s[a, KIND] != WALL:
@@ -173,45 +167,40 @@ def wall_values(s, p, start, ncx, ncy, K, scratch, rho_seen, p_seen, vv):
                     svy += w * buf[3, j]
                 if sw > zero:
                     pw = max(sp / sw, zero)
-                    p_seen[a] = pw
-                    rho_seen[a] = rho0 * (one + max(pw, pfloor) / b) ** (one / gamma)
-                    vv[a, 0] = 2 * s[a, VX] - svx / sw
-                    vv[a, 1] = 2 * s[a, VY] - svy / sw
+                    s[a, PS] = pw
+                    s[a, RS] = rho0 * (one + max(pw, pfloor) / b) ** (one / gamma)
+                    s[a, GX] = 2 * s[a, VX] - svx / sw
+                    s[a, GY] = 2 * s[a, VY] - svy / sw
                 else:
-                    p_seen[a] = zero
-                    rho_seen[a] = rho0
+                    s[a, PS] = zero
+                    s[a, RS] = rho0
 
 
 @njit(parallel=True, fastmath=True)
-def forces(s, rho, p, vv, start, ncx, ncy, K, scratch, acc):
-    """dv/dt of the fluid: symmetric pressure gradient (fluid–wall pairs floored at 0), Monaghan
-    artificial viscosity on the viscous velocities, gravity."""
+def forces(s, start, ncx, ncy, K, scratch):
+    """dv/dt of the fluid (columns AX, AY): symmetric pressure gradient (fluid–wall pairs
+    floored at 0), Monaghan artificial viscosity on the viscous velocities, gravity."""
     zero, one, invh, fscale, epsh2, h = K[K_ZERO], K[K_ONE], K[K_INVH], K[K_FSCALE], K[K_EPSH2], K[K_H]
     alpha, beta, gy, c0, chalf, rho0 = K[K_ALPHA], K[K_BETA], K[K_GY], K[K_C0], K[K_CHALF], K[K_RHO0]
+    cols = np.array([X, Y, GX, GY, RS, PS, M, KIND])
     for cy in prange(ncy):
         buf = scratch[cy]
         for cx in range(ncx):
             c = cy * ncx + cx
             if start[c] == start[c + 1]:
                 continue
-            n = 0
-            for ry in range(max(cy - 1, 0), min(cy + 2, ncy)):
-                for j in range(start[ry * ncx + max(cx - 1, 0)], start[ry * ncx + min(cx + 1, ncx - 1) + 1]):
-                    buf[0, n], buf[1, n] = s[j, X], s[j, Y]
-                    buf[2, n], buf[3, n] = vv[j, 0], vv[j, 1]
-                    buf[4, n] = rho[j]
-                    buf[5, n] = p[j] / (rho[j] * rho[j])
-                    buf[6, n] = s[j, M]
-                    buf[7, n] = one if s[j, KIND] == WALL else zero
-                    buf[8, n] = c0 * (rho[j] / rho0) ** chalf  # Tait sound speed
-                    n += 1
+            n = gather_block(s, start, ncx, ncy, cx, cy, buf, cols)
+            for j in range(n):  # p/ρ², 1 for walls (push only), the Tait sound speed
+                buf[5, j] = buf[5, j] / (buf[4, j] * buf[4, j])
+                buf[7, j] = one if buf[7, j] == WALL else zero
+                buf[8, j] = c0 * (buf[4, j] / rho0) ** chalf
             for a in range(start[c], start[c + 1]):
                 if s[a, KIND] != FLUID:
-                    acc[a, 0] = zero
-                    acc[a, 1] = zero
+                    s[a, AX] = zero
+                    s[a, AY] = zero
                     continue
-                xa, ya, vxa, vya, rhoa = s[a, X], s[a, Y], vv[a, 0], vv[a, 1], rho[a]
-                pa = p[a] / (rhoa * rhoa)
+                xa, ya, vxa, vya, rhoa = s[a, X], s[a, Y], s[a, GX], s[a, GY], s[a, RS]
+                pa = s[a, PS] / (rhoa * rhoa)
                 ca = c0 * (rhoa / rho0) ** chalf
                 ax = zero
                 ay = zero
@@ -228,15 +217,15 @@ def forces(s, rho, p, vv, start, ncx, ncy, K, scratch, acc):
                     g = -buf[6, j] * coef * f
                     ax += g * dx
                     ay += g * dy
-                acc[a, 0] = ax
-                acc[a, 1] = ay + gy
+                s[a, AX] = ax
+                s[a, AY] = ay + gy
 
 
 @njit(parallel=True, fastmath=True)
-def tait(rho, K, p):
+def tait(s, K):
     one, b, gamma, rho0 = K[K_ONE], K[K_B], K[K_GAMMA], K[K_RHO0]
-    for i in prange(rho.shape[0]):
-        p[i] = b * ((rho[i] / rho0) ** gamma - one)
+    for i in prange(s.shape[0]):
+        s[i, P] = b * ((s[i, RHO] / rho0) ** gamma - one)
 
 
 @njit(parallel=True, fastmath=True)
@@ -306,9 +295,7 @@ class Run:
         self.start = np.zeros(self.ncx * self.ncy + 1, np.int64)
         self.cell, self.perm = np.empty(n, np.int64), np.empty(n, np.int64)
         self.scratch = np.zeros((self.ncy, 9, CAP), dtype)
-        self.drho, self.p = np.zeros(n, dtype), np.zeros(n, dtype)
-        self.rho_seen, self.p_seen, self.vv = np.zeros(n, dtype), np.zeros(n, dtype), np.zeros((n, 2), dtype)
-        self.acc = np.zeros((n, 2), dtype)
+        self.drho = np.zeros(n, dtype)
         self.sort()
         self.accelerations()
 
@@ -323,12 +310,9 @@ class Run:
 
     def accelerations(self):
         """Walls' values, then the fluid's accelerations at the current ρ."""
-        tait(np.ascontiguousarray(self.s[:, RHO]), self.K, self.p)
-        wall_values(self.s, self.p, self.start, self.ncx, self.ncy, self.K, self.scratch, self.rho_seen, self.p_seen,
-                    self.vv)
-        forces(self.s, self.rho_seen, self.p_seen, self.vv, self.start, self.ncx, self.ncy, self.K, self.scratch,
-               self.acc)
-        self.s[:, AX], self.s[:, AY] = self.acc[:, 0], self.acc[:, 1]
+        tait(self.s, self.K)
+        wall_values(self.s, self.start, self.ncx, self.ncy, self.K, self.scratch)
+        forces(self.s, self.start, self.ncx, self.ncy, self.K, self.scratch)
 
     def limit(self):
         return stable_dt(self.s, self.K, self.cfl, self.cfl_force)
