@@ -10,12 +10,18 @@ to every pressure. Each function takes ρ ``[n]`` and `Params` and returns ``[n]
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+from typing import NamedTuple
+
 import jax.numpy as jnp
 
 from jaxsph.errors import ConfigError
 
 __all__ = [
+    "Equation",
     "density_from_pressure",
+    "equation",
     "ideal_gas_pressure",
     "ideal_gas_sound_speed",
     "linear_pressure",
@@ -95,3 +101,19 @@ def stiffness_for_sound_speed(eos: str, c0: float, rho0: float, exponent: float 
     if eos == "tait":
         return rho0 * c0**2 / exponent
     return c0**2
+
+
+class Equation(NamedTuple):
+    """A named EOS as the functions a scheme hands the right-hand side and the walls:
+    ``pressure(rho, params)``, its inverse ``density(p, params)`` and ``sound_speed(rho, params)``."""
+
+    pressure: Callable
+    density: Callable
+    sound_speed: Callable
+
+
+def equation(eos: str) -> Equation:
+    """The `Equation` of the named EOS."""
+    _check(eos)
+    return Equation(functools.partial(pressure, eos), functools.partial(density_from_pressure, eos),
+                    functools.partial(sound_speed, eos))

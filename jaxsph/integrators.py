@@ -1,24 +1,8 @@
-"""Time integrators and the status-checked step.
+"""The loop carry and the status-checked step of a scheme.
 
-Both integrators evaluate the right-hand side once per step.
-
-- ``symplectic_euler`` (the seed's step): ρ_{n+1} = ρ_n + dt ρ̇(x_n, v_n) (continuity forms;
-  summation takes ρ from x_n); a_n = a(x_n, v_n, ρ_{n+1}); v_{n+1} = v_n + dt a_n;
-  x_{n+1} = x_n + dt v_{n+1}. Each pair (x, v) and (ρ, v) is advanced in symplectic order;
-  advancing ρ and v both from step-n values would be explicit Euler for sound waves, whose
-  energy then grows every step.
-- ``leapfrog`` (kick–drift–kick): v_{n+½} = v_n + ½dt a_n; x_{n+1} = x_n + dt v_{n+½};
-  ρ_{n+1} = ρ_n + dt ρ̇(x_{n+1}, v_{n+½}) (density drifts with the positions);
-  a_{n+1} = a(x_{n+1}, v_{n+½}, ρ_{n+1}); v_{n+1} = v_{n+½} + ½dt a_{n+1}. Second order and
-  time-reversible for conservative forces; a_{n+1} is carried to the next step. Treating ρ
-  as a position-like variable matters: kicking ρ with a rate from the previous step, like a
-  velocity, makes acoustic waves gain energy every step. With a transport velocity
-  (Adami, Hu & Adams 2013) the drift uses ṽ_{n+½} = v_{n+½} + ½dt δa_n instead of v_{n+½},
-  and with particle shifting v_{n+½} plus the shift; ρ̇ takes that velocity, or v_{n+½}
-  with ``Model(density_velocity="fluid")``.
-
-Only fluid particles move; walls keep their (prescribed) velocity and stay in place.
-The step checks the new state and, on the first failure, keeps the old one (see `status`).
+A step advances the state with the `Scheme` the Model names (`jaxsph.schemes`: leapfrog or
+symplectic-Euler WCSPH), checks the new state and, on the first failure, keeps the old
+one (see `status`). The scheme owns its part of the carry (`Carry.scheme`) and its dt limit.
 """
 
 from __future__ import annotations
@@ -31,10 +15,8 @@ import numpy as np
 
 from jaxsph.kinds import FLUID, PAD
 from jaxsph.neighbors import to_box
-from jaxsph.rhs import make_rhs
+from jaxsph.schemes import resolve
 from jaxsph.status import FAILURE_MASK, StatusFlag
-from jaxsph.terms import model_terms
-from jaxsph.timestep import stable_dt
 
 __all__ = ["Carry", "blank_carry", "first_carry", "make_step", "update_neighbors"]
 
@@ -42,15 +24,15 @@ __all__ = ["Carry", "blank_carry", "first_carry", "make_step", "update_neighbors
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Carry:
-    """Loop carry: the state, cached derivatives, neighbour list, clock, status, the
-    stability limit of the state (`timestep.stable_dt`, found by the step's status check;
+    """Loop carry: the state, the scheme's own state (`jaxsph.schemes`: WCSPH's cached
+    derivatives), neighbour list, clock, status, the
+    stability limit of the state (the scheme's ``limit``, found by the step's status check;
     ``inf`` in a blank carry), and the smallest and largest time step taken (``inf`` and 0
     before the first; kept by the run's chunk loop, `run.program.make_chunk`, not by the
     step)."""
 
     state: object
-    acc: jax.Array
-    shift: jax.Array | None
+    scheme: object
     nbrs: object
     t: jax.Array
     step: jax.Array
@@ -67,14 +49,8 @@ def update_neighbors(sp):
     return lambda nbrs, x: nbrs.update(to_box(sp, x))
 
 
-def _derivatives(rhs, update, state, x, v, rho, nbrs, params, rho_dt=0.0, v_transport=None):
-    nbrs = update(nbrs, x)
-    der = rhs(x, v, rho, state.m, state.kind, nbrs.idx, params, rho_dt, v_transport)
-    return der, nbrs
-
-
 def blank_carry(model, state, nbrs) -> Carry:
-    """A carry at t = 0 with zero cached derivatives (host arrays, or tracers if ``state`` is
+    """A carry at t = 0 with the scheme's blank state (host arrays, or tracers if ``state`` is
     traced); `first_carry` turns it into the carry a run starts from."""
     dtype = state.x.dtype
 
@@ -82,9 +58,8 @@ def blank_carry(model, state, nbrs) -> Carry:
         # Placed from the host: nothing is compiled for the constants.
         return jax.device_put(np.full(shape, value, of))
 
-    shift = full(state.x.shape) if model.shifting is not None else None
     return Carry(
-        state=state, acc=full(state.x.shape), shift=shift, nbrs=nbrs, t=full(()),
+        state=state, scheme=resolve(model).blank(model, state), nbrs=nbrs, t=full(()),
         step=full((), of=np.int32), status=full((), of=np.int32),
         fail_step=full((), -1, np.int32), fail_particle=full((), -1, np.int32),
         limit=full((), np.inf), dt_min=full((), np.inf), dt_max=full(()),
@@ -94,8 +69,8 @@ def blank_carry(model, state, nbrs) -> Carry:
 def first_carry(advance, blank: Carry, params, zero_dt) -> Carry:
     """The carry a run starts from: one step of dt = 0 from a `blank_carry`, step count 0.
 
-    The drift and the kicks vanish, so the step evaluates the right-hand side at the initial
-    state (density, accelerations, shift) and checks that state's status. ``advance(carry,
+    The drift and the kicks vanish, so the step evaluates the scheme at the initial state
+    (density, accelerations, shift) and checks that state's status. ``advance(carry,
     params, dt)`` is the model's step, or a compiled loop that takes one step: `simulate`
     and `sweep` pass their compiled chunk, so no second program is compiled, and `rollout`
     passes the step itself, so gradients flow through the start.
@@ -108,7 +83,7 @@ def _or_and_first(a, b):
     return a[0] | b[0], jnp.minimum(a[1], b[1])
 
 
-def _check(model, sp, state, der, nbrs, params, dt):
+def _check(model, scheme, sp, state, own, nbrs, params, dt):
     """Status bits of a new state, the first particle to blame (-1 if none) and the state's
     stability limit."""
     fluid = state.kind == FLUID
@@ -129,7 +104,7 @@ def _check(model, sp, state, der, nbrs, params, dt):
         upper = jnp.asarray(domain.upper, state.x.dtype)[None, :]
         outside = ((state.x < lower) | (state.x > upper)) & ~jnp.asarray(domain.periodic)[None, :]
         bad_escape = fluid & jnp.any(outside, axis=-1)
-    limit = stable_dt(model, params, state.rho, state.v, der.acc, state.kind)
+    limit = scheme.limit(model, params, state, own)
     too_big = dt > params.dt_tolerance * limit
 
     # One pass over the particles for the status bits and the first particle to blame
@@ -150,42 +125,23 @@ def _check(model, sp, state, der, nbrs, params, dt):
 
 
 def make_step(model, sp, neighbor_update=None, rows=None):
-    """``step(carry, params, dt) -> carry``: one status-checked step of ``model.integrator``.
+    """``step(carry, params, dt) -> carry``: one status-checked step of the Model's scheme.
 
     ``neighbor_update(nbrs, x) -> nbrs`` defaults to jax-md's update (`update_neighbors`);
     batched runs pass one that rebuilds every member's list together. ``rows``: the static
     `rhs.RowBlocks` of the scene (or None).
     """
-    rhs = make_rhs(model, sp, rows)
-    update = neighbor_update or update_neighbors(sp)
-    shifting = model_terms(model).shifting
-
-    def advance(carry, params, dt):
-        s = carry.state
-        moving = (s.kind == FLUID)[:, None]
-        if model.integrator == "leapfrog":
-            v_half = s.v + 0.5 * dt * carry.acc
-            v_move = None if shifting is None else shifting.drift(v_half, carry.shift, params, dt)
-            drift = v_half if v_move is None else v_move
-            x_new = sp.wrap(jnp.where(moving, s.x + dt * drift, s.x))
-            der, nbrs = _derivatives(rhs, update, s, x_new, v_half, s.rho, carry.nbrs, params, dt, v_move)
-            v_new = v_half + 0.5 * dt * der.acc
-            rho_new = der.rho
-        else:
-            der, nbrs = _derivatives(rhs, update, s, s.x, s.v, s.rho, carry.nbrs, params, dt)
-            v_new = s.v + dt * der.acc
-            rho_new = der.rho
-            x_new = sp.wrap(jnp.where(moving, s.x + dt * v_new, s.x))
-        return s.replace(x=x_new, v=v_new, rho=rho_new), der, nbrs
+    scheme = resolve(model)
+    advance = scheme.make_advance(model, sp, rows, neighbor_update or update_neighbors(sp))
 
     def step(carry, params, dt, active=True):
         """One step; with ``active`` False the carry is returned unchanged (batched loops run
         every member for the longest member's step count and hold the finished ones)."""
-        state, der, nbrs = advance(carry, params, dt)
-        bits, particle, limit = _check(model, sp, state, der, nbrs, params, dt)
+        state, own, nbrs = advance(carry.scheme, carry.state, carry.nbrs, params, dt)
+        bits, particle, limit = _check(model, scheme, sp, state, own, nbrs, params, dt)
         bits = jnp.where(active, bits, 0)
         proposed = dataclasses.replace(
-            carry, state=state, acc=der.acc, shift=der.shift, nbrs=nbrs,
+            carry, state=state, scheme=own, nbrs=nbrs,
             t=carry.t + dt, step=carry.step + 1, limit=limit.astype(carry.limit.dtype),
         )
         frozen = (carry.status != 0) | ~jnp.asarray(active)

@@ -28,6 +28,7 @@ __all__ = [
     "TIME_STEPS",
     "KERNEL_CHOICES",
     "PAD",
+    "SCHEME_CHOICES",
     "WALL",
     "Domain",
     "Model",
@@ -37,6 +38,7 @@ __all__ = [
 ]
 
 EOS_CHOICES = ("ideal_gas", "linear", "tait")
+SCHEME_CHOICES = ("wcsph",)
 INTEGRATORS = ("leapfrog", "symplectic_euler")
 TIME_STEPS = ("initial", "adaptive")
 DENSITY_VELOCITIES = ("moving", "fluid")
@@ -130,6 +132,8 @@ class Model:
         interval's steps spread evenly over what remains of it so that frames land on their
         times; or ``"initial"``, one fixed dt from the stability limits of the initial state,
         lowered to divide the frame interval. `rollout` always takes a fixed step.
+      scheme: the time-stepping scheme (`jaxsph.schemes`): ``"wcsph"``, weakly compressible
+        SPH, p = EOS(ρ), advanced by ``integrator`` under the acoustic time-step limit.
     """
 
     dim: int = 2
@@ -148,6 +152,7 @@ class Model:
     time_step: str = "adaptive"
     artificial_viscosity: str = "none"
     density_velocity: str = "moving"
+    scheme: str = "wcsph"
 
     def __post_init__(self):
         # Model is static (never a pytree), so host-side validation here is safe.
@@ -191,6 +196,7 @@ class Model:
             raise ConfigError("Model.density_diffusion: needs a continuity density, got density='summation'")
         if self.transport_velocity and self.particle_shifting:
             raise ConfigError("Model: choose transport_velocity or particle_shifting, not both")
+        object.__setattr__(self, "scheme", _choice("scheme", self.scheme, SCHEME_CHOICES))
 
     def replace(self, **changes) -> Model:
         """A copy with the named fields changed (validated again)."""

@@ -1,6 +1,6 @@
 """The right-hand side of weakly compressible SPH, composed from the terms a `Model` names.
 
-``make_rhs(model, space)`` returns a pure function
+``make_rhs(model, space, equation=...)`` returns a pure function
 
     rhs(x, v, rho, m, kind, idx, params, rho_dt=0) -> Derivatives(acc, drho, rho, p)
 
@@ -12,7 +12,7 @@ the model names (`jaxsph.terms`); terms the model leaves out are not traced at a
               + [surface tension]                                         (fluid only)
     ρ_a     = Σ m_b W_ab                                        (summation), or
     ρ_a    ← ρ_a + rho_dt · (dρ_a/dt(x, v) + [δ-SPH diffusion])    (continuity forms)
-    p_a     = EOS(ρ_a);  [walls: ρ_w, p_w, ghost velocity from the fluid (`jaxsph.walls`)]
+    p_a     = EOS(ρ_a) (the scheme's, `make_rhs`'s ``equation``);  [walls: ρ_w, p_w, ghost velocity from the fluid (`jaxsph.walls`)]
               [the viscosity's per-particle values, `terms.Viscosity.prepare`]
 
 Under the continuity forms the density rate and the forces share one pass over the pairs:
@@ -31,7 +31,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph import density as density_lib
-from jaxsph import eos as eos_lib
 from jaxsph import forces
 from jaxsph.kernels import get_kernel
 from jaxsph.kinds import FLUID, WALL, kind_block
@@ -135,8 +134,17 @@ def stored(make, always):
     return jax.lax.cond(always, make, blank)
 
 
-def make_rhs(model, sp, rows: RowBlocks | None = None):
+def _added(total, term):
+    return term if total is None else total + term
+
+
+def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
     """Build the right-hand side for ``model`` in the `Space` ``sp`` (see module docstring).
+
+    ``equation``: the scheme's `eos.Equation` (pressure from ρ, its inverse for the walls,
+    the sound speed of δ-SPH), handed in by the scheme (`jaxsph.schemes`); None leaves the
+    pressure out (p = 0, no pressure gradient, walls give only their ghost velocity): the
+    non-pressure right-hand side of an incompressible scheme, which solves for p itself.
 
     ``rows`` (static `RowBlocks` or None): with a wall block the wall pass runs over those
     rows only (`walls.wall_values`); with a fluid block the density rate and the forces are
@@ -206,7 +214,7 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
             def rate(d):
                 if not model.density_diffusion:
                     return terms.density.rate(on(d))
-                c0 = eos_lib.sound_speed(model.eos, params.rho0, params)
+                c0 = equation.sound_speed(params.rho0, params)
                 g = params.gravity if model.gravity else None
                 if terms.density.rate_pairs is None:
                     return terms.density.rate(on(d)) + density_lib.density_diffusion_rate(
@@ -220,12 +228,12 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
             drho = jnp.where(fluid, drho, 0.0)
             rho = rho + rho_dt * drho
 
-        p = eos_lib.pressure(model.eos, rho, params)
+        p = jnp.zeros_like(rho) if equation is None else equation.pressure(rho, params)
         v_visc = v
         if terms.walls is not None:
             span = wall_rows or every_row
             wv = over_rows(lambda d: wall_rows_values(model, d.pairs, d.w, kind, rho, p, v, params,
-                                                      terms.walls.ghost_velocity), span)
+                                                      terms.walls.ghost_velocity, equation), span)
             rho, p, v_visc = place(wv.rho, span, rho), place(wv.p, span, p), place(wv.v_viscous, span, v)
         ctx = ctx.replace(rho=rho, p=p, v_viscous=v_visc)
         if terms.viscosity is not None and terms.viscosity.prepare is not None:
@@ -239,15 +247,19 @@ def make_rhs(model, sp, rows: RowBlocks | None = None):
             push_only = None
             if terms.walls is not None and not model.wall_suction:
                 push_only = gather(kind == WALL, d.pairs.idx)
-            pair_terms = forces.pressure_pairs(d.pairs, d.grad_w, m, rho, p, push_only)
+            pair_terms = None
+            if equation is not None:
+                pair_terms = forces.pressure_pairs(d.pairs, d.grad_w, m, rho, p, push_only)
             if terms.viscosity is not None:
-                pair_terms = pair_terms + terms.viscosity.pairs(c)
+                pair_terms = _added(pair_terms, terms.viscosity.pairs(c))
             if terms.artificial_viscosity is not None:
-                pair_terms = pair_terms + terms.artificial_viscosity.pairs(c)
+                pair_terms = _added(pair_terms, terms.artificial_viscosity.pairs(c))
             if tension is not None and tension.pairs is not None:
-                pair_terms = pair_terms + tension.pairs(c)
+                pair_terms = _added(pair_terms, tension.pairs(c))
             if shifting is not None and shifting.stress_pairs is not None and v_transport is not None:
-                pair_terms = pair_terms + shifting.stress_pairs(c)
+                pair_terms = _added(pair_terms, shifting.stress_pairs(c))
+            if pair_terms is None:
+                return jnp.zeros((d.f_ab.shape[0], model.dim), x.dtype)
             return forces.sum_pairs(pair_terms)
 
         acc = place(over_rows(pair_forces, force_rows), force_rows, jnp.zeros_like(x))

@@ -4,7 +4,7 @@ Walls are layers of fixed particles (enough to fill the kernel support behind th
 the forces are evaluated, each wall particle w takes from its fluid neighbours f
 
     p_w = [Σ_f p_f W_wf + (g − a_w)·Σ_f ρ_f (x_w − x_f) W_wf] / Σ_f W_wf     (Adami eq. 27)
-    ρ_w = EOS⁻¹(p_w)
+    ρ_w = EOS⁻¹(p_w)            (the scheme's EOS, handed in as an `eos.Equation`)
     ṽ_w = 2 v_w − Σ_f v_f W_wf / Σ_f W_wf   (no-slip; free-slip: ṽ_w = Σ_f v_f W_wf / Σ_f W_wf)
 
 v_w is the prescribed wall velocity (``State.v`` of the wall particle; walls move at constant
@@ -24,7 +24,6 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jaxsph import eos as eos_lib
 from jaxsph.kinds import FLUID, WALL
 from jaxsph.neighbors import gather, gather_vector, own, row_block
 
@@ -54,7 +53,7 @@ def free_slip_velocity(v_wall, v_fluid):
     return v_fluid
 
 
-def wall_values(model, pairs, w, kind, rho, p, v, params, rows=None, *, ghost_velocity) -> WallValues:
+def wall_values(model, pairs, w, kind, rho, p, v, params, rows=None, *, ghost_velocity, equation) -> WallValues:
     """Adami's wall pressure, density and ghost velocity (see the module docstring).
 
     Args:
@@ -66,11 +65,15 @@ def wall_values(model, pairs, w, kind, rho, p, v, params, rows=None, *, ghost_ve
         `rhs.row_blocks`): only those rows are evaluated, the others keep their values.
       ghost_velocity: ``(v_wall, v_fluid) -> ṽ_w`` of the wall condition (`no_slip_velocity`,
         `free_slip_velocity`; `jaxsph.terms.WALLS` maps ``Model.walls`` to one).
+      equation: the scheme's `eos.Equation` (its inverse gives ρ_w from p_w); None for a
+        scheme that solves for the pressure itself: the walls then keep their ρ and p and
+        give only the ghost velocity.
     """
     if rows is None:
-        return wall_rows(model, pairs, w, kind, rho, p, v, params, ghost_velocity)
+        return wall_rows(model, pairs, w, kind, rho, p, v, params, ghost_velocity, equation)
     start, stop = rows
-    part = wall_rows(model, row_block(pairs, start, stop), w[start:stop], kind, rho, p, v, params, ghost_velocity)
+    part = wall_rows(model, row_block(pairs, start, stop), w[start:stop], kind, rho, p, v, params, ghost_velocity,
+                     equation)
     return WallValues(
         rho=jax.lax.dynamic_update_slice(rho, part.rho, (start,)),
         p=jax.lax.dynamic_update_slice(p, part.p, (start,)),
@@ -78,7 +81,7 @@ def wall_values(model, pairs, w, kind, rho, p, v, params, rows=None, *, ghost_ve
     )
 
 
-def wall_rows(model, pairs, w, kind, rho, p, v, params, ghost_velocity) -> WallValues:
+def wall_rows(model, pairs, w, kind, rho, p, v, params, ghost_velocity, equation) -> WallValues:
     """`wall_values` of the rows of ``pairs`` only (all rows, a block cut by `row_block` or a
     tile), as ``[rows]`` arrays; fluid rows keep their own values."""
     kind_rows, rho_rows, p_rows, v_rows = (own(a, pairs) for a in (kind, rho, p, v))
@@ -87,6 +90,11 @@ def wall_rows(model, pairs, w, kind, rho, p, v, params, ghost_velocity) -> WallV
     sum_w = jnp.sum(w_f, axis=1)
     has_fluid = wall & (sum_w > 0)
     inv = jnp.where(has_fluid, 1.0 / jnp.where(has_fluid, sum_w, 1.0), 0.0)
+    v_f = (gather_vector(v, pairs.idx) * w_f).sum() * inv[:, None]
+    v_ghost = jnp.where(has_fluid[:, None], ghost_velocity(v_rows, v_f), v_rows)
+    v_viscous = jnp.where(wall[:, None], v_ghost, v_rows)
+    if equation is None:
+        return WallValues(rho=rho_rows, p=p_rows, v_viscous=v_viscous)
     p_sum = jnp.sum(w_f * gather(p, pairs.idx), axis=1)
     if model.gravity:
         g = jnp.asarray(params.gravity, rho.dtype)
@@ -97,13 +105,10 @@ def wall_rows(model, pairs, w, kind, rho, p, v, params, ghost_velocity) -> WallV
         p_w = jnp.maximum(p_w, 0.0)
     # The density of a strongly negative wall pressure is floored at rho_min_ratio·ρ0
     # (below it the inverse Tait law has no real value).
-    p_floor = eos_lib.pressure(model.eos, params.rho_min_ratio * params.rho0, params)
-    rho_w = eos_lib.density_from_pressure(model.eos, jnp.maximum(p_w, p_floor), params)
-    v_f = (gather_vector(v, pairs.idx) * w_f).sum() * inv[:, None]
-    v_ghost = ghost_velocity(v_rows, v_f)
-    v_ghost = jnp.where(has_fluid[:, None], v_ghost, v_rows)
+    p_floor = equation.pressure(params.rho_min_ratio * params.rho0, params)
+    rho_w = equation.density(jnp.maximum(p_w, p_floor), params)
     return WallValues(
         rho=jnp.where(wall, jnp.where(has_fluid, rho_w, params.rho0), rho_rows),
         p=jnp.where(wall, p_w, p_rows),
-        v_viscous=jnp.where(wall[:, None], v_ghost, v_rows),
+        v_viscous=v_viscous,
     )

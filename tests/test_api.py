@@ -8,7 +8,8 @@ def test_exported_names_are_pinned():
         "ConfigError", "Domain", "FLUID", "Frames", "Model", "NeighborConfig", "PAD", "Params",
         "Result", "Scene", "SimulationError", "State", "Status", "StatusFlag", "SweepResult",
         "Trajectory", "WALL", "density", "eos", "forces", "interpolate", "io", "kernels", "probes",
-        "rollout", "scenes", "simulate", "surface_tension", "sweep", "timestep", "validate", "viz", "walls",
+        "rollout", "scenes", "schemes", "simulate", "surface_tension", "sweep", "timestep", "validate", "viz",
+        "walls",
     ])
     for name in js.__all__:
         assert hasattr(js, name)

@@ -133,8 +133,8 @@ def test_first_carry_holds_the_right_hand_side_at_the_initial_state(tgv_small, n
     assert int(started.fail_step) == -1 and int(started.fail_particle) == -1
     assert float(jnp.max(jnp.abs(der.acc))) > 0.0
     for carry in (started, traced):
-        for a, b in ((carry.acc, der.acc), (carry.state.rho, der.rho), (carry.state.x, state.x),
-                     (carry.state.v, state.v), (carry.shift, der.shift)):
+        for a, b in ((carry.scheme.acc, der.acc), (carry.state.rho, der.rho), (carry.state.x, state.x),
+                     (carry.state.v, state.v), (carry.scheme.shift, der.shift)):
             if b is None:
                 assert a is None
                 continue
@@ -288,7 +288,7 @@ def test_a_carry_holds_the_stability_limit_of_its_state(tgv_small):
 
     def direct(carry):
         s = carry.state
-        return float(stable_dt(sim.model, params, s.rho, s.v, carry.acc, s.kind))
+        return float(stable_dt(sim.model, params, s.rho, s.v, carry.scheme.acc, s.kind))
 
     first = sim.init(state, params)
     dt = 0.5 * float(first.limit)  # a given step: seven of them, whatever the frame time

@@ -124,7 +124,8 @@ def test_no_slip_ghost_velocity_mirrors_the_fluid():
         w = pd.w
         p = jnp.zeros(state.n)
         wv = js.walls.wall_values(model, pd.pairs, w, jnp.asarray(state.kind), jnp.asarray(state.rho), p,
-                                  jnp.asarray(v), scene.params, ghost_velocity=js.terms.WALLS[model.walls].ghost_velocity)
+                                  jnp.asarray(v), scene.params, ghost_velocity=js.terms.WALLS[model.walls].ghost_velocity,
+                                  equation=js.eos.equation(model.eos))
         # Wall particles with a fluid neighbour of positive weight (the lattice puts some fluid
         # at exactly r = h, where W vanishes: those pairs give a wall particle no ghost value).
         fluid_neighbour = fluid[np.minimum(np.asarray(pd.pairs.idx), state.n - 1)]
@@ -146,8 +147,10 @@ def test_wall_suction_off_floors_the_wall_pressure_at_zero():
     pd = js.make_simulation(scene).pair_data(s.x)
     args = (pd.pairs, pd.w, jnp.asarray(s.kind), jnp.asarray(s.rho), jnp.asarray(p), jnp.asarray(s.v), scene.params)
     model = scene.model.replace(gravity=False, wall_suction=True)
-    suction = js.walls.wall_values(model, *args, ghost_velocity=js.terms.WALLS[model.walls].ghost_velocity)
-    floored = js.walls.wall_values(model.replace(wall_suction=False), *args, ghost_velocity=js.terms.WALLS[model.walls].ghost_velocity)
+    suction = js.walls.wall_values(model, *args, ghost_velocity=js.terms.WALLS[model.walls].ghost_velocity,
+                                      equation=js.eos.equation(model.eos))
+    floored = js.walls.wall_values(model.replace(wall_suction=False), *args, ghost_velocity=js.terms.WALLS[model.walls].ghost_velocity,
+                                      equation=js.eos.equation(model.eos))
     p_s, p_f = np.asarray(suction.p), np.asarray(floored.p)
     assert np.any(p_s[~fluid] < -100.0) and np.any(p_s[~fluid] > 100.0)
     np.testing.assert_array_equal(p_f, np.where(fluid, p_s, np.maximum(p_s, 0.0)))
@@ -173,8 +176,9 @@ def test_wall_pass_over_the_wall_block_equals_the_pass_over_every_row():
     v = jnp.asarray(np.where((kind == js.FLUID)[:, None], rng.normal(size=s.v.shape), 0.0))
     p = jnp.asarray(np.where(kind == js.FLUID, 1e3 * rng.random(len(kind)), 0.0))
     args = (pairs, w, jnp.asarray(kind), jnp.asarray(s.rho), p, v, scene.params)
-    every = js.walls.wall_values(scene.model, *args, ghost_velocity=ghost)
-    block = js.walls.wall_values(scene.model, *args, rows=rows, ghost_velocity=ghost)
+    every = js.walls.wall_values(scene.model, *args, ghost_velocity=ghost, equation=js.eos.equation(scene.model.eos))
+    block = js.walls.wall_values(scene.model, *args, rows=rows, ghost_velocity=ghost,
+                                 equation=js.eos.equation(scene.model.eos))
     assert np.any(np.asarray(every.p)[kind == js.WALL] > 10.0)
     for a, b in zip(jax.tree_util.tree_leaves(every), jax.tree_util.tree_leaves(block)):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
@@ -248,7 +252,7 @@ def test_right_hand_side_in_tiles_equals_the_whole_evaluation(name, monkeypatch)
     n, k = nbrs.idx.shape
 
     def evaluate():
-        rhs = js.rhs.make_rhs(sim.model, sim.space, sim.rows)
+        rhs = js.rhs.make_rhs(sim.model, sim.space, sim.rows, equation=js.eos.equation(sim.model.eos))
 
         def f(x):
             return rhs(x, v, rho, state.m, state.kind, nbrs.idx, params, 1e-4)

@@ -16,7 +16,7 @@ import numpy as np
 
 from jaxsph.errors import ConfigError
 from jaxsph.io import _h5py, atomic_path, model_to_json
-from jaxsph.run.driver import FrameStore
+from jaxsph.run.driver import FrameStore, stack_kept
 
 __all__ = ["Checkpoint", "fingerprint", "load", "save"]
 
@@ -55,19 +55,22 @@ def save(path, digest: str, carry, store: FrameStore) -> None:
             f.create_dataset("frames/t", data=np.asarray(store.t, float))
             for name in ("x", "v", "rho"):
                 f.create_dataset(f"frames/{name}", data=np.stack([np.asarray(getattr(s, name)) for s in states]))
+            kept = stack_kept([k[0] for k in store.kept])
+            if kept is not None:
+                f.create_dataset("frames/kept", data=kept)
 
 
-def load(path, digest: str, template) -> tuple[object, FrameStore]:
+def load(path, digest: str, template, keep=None) -> tuple[object, FrameStore]:
     """The carry (shaped like ``template``, a fresh first carry of the same run) and the
-    frames of a checkpoint."""
+    frames of a checkpoint; ``keep`` is the frame store's `Simulation.kept`."""
     try:
-        return _load(path, digest, template)
+        return _load(path, digest, template, keep)
     except (OSError, KeyError) as err:
         raise ConfigError(f"checkpoint: {path!r} is not a readable checkpoint ({err}); delete it to start "
                           "the run afresh") from None
 
 
-def _load(path, digest, template):
+def _load(path, digest, template, keep):
     h5py = _h5py()
     with h5py.File(path, "r") as f:
         if f.attrs.get("fingerprint", "") != digest:
@@ -83,13 +86,16 @@ def _load(path, digest, template):
         sizes = {s: int(f.attrs[f"nbrs_{s}"]) for s in _NEIGHBOR_SIZES}
         t = list(f["frames/t"][()])
         frames = {name: f[f"frames/{name}"][()] for name in ("x", "v", "rho")}
+        kept = f["frames/kept"][()] if "frames/kept" in f else None
     carry = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(template), leaves)
     nbrs = dataclasses.replace(carry.nbrs, **{s: (None if v < 0 else v) for s, v in sizes.items()})
     carry = dataclasses.replace(carry, nbrs=nbrs)
     state = carry.state
     states = [[state.replace(**jax.device_put({name: frames[name][k] for name in ("x", "v", "rho")}))]
               for k in range(len(t))]
-    return carry, FrameStore(t=[float(a) for a in t], states=states, ok=[np.ones(1, bool)] * len(t))
+    kept = [[None if kept is None else kept[k]] for k in range(len(t))]
+    return carry, FrameStore(t=[float(a) for a in t], states=states, ok=[np.ones(1, bool)] * len(t), kept=kept,
+                             keep=keep)
 
 
 class Checkpoint:

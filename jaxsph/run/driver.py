@@ -35,7 +35,8 @@ import numpy as np
 
 from jaxsph.status import FAILURE_MASK, StatusFlag
 
-__all__ = ["FrameStore", "Group", "ProgressBar", "drive", "frame_targets", "frame_times", "steps_per_interval"]
+__all__ = ["FrameStore", "Group", "ProgressBar", "drive", "frame_targets", "frame_times", "stack_kept",
+           "steps_per_interval"]
 
 
 def frame_times(t_end, n_frames) -> np.ndarray:
@@ -144,24 +145,36 @@ def _drive(sim, groups, targets, observers, interrupted):
 
 
 class FrameStore:
-    """Observer that keeps each frame's states (device arrays) and which members were ok;
-    with ``keep_all=False`` only the latest frame."""
+    """Observer that keeps each frame's states (device arrays), what the scheme keeps of its
+    own state for the frame's pressure (``keep(carry)``, `Simulation.kept`; None for WCSPH)
+    and which members were ok; with ``keep_all=False`` only the latest frame."""
 
-    def __init__(self, t=(), states=(), ok=(), keep_all: bool = True):
+    def __init__(self, t=(), states=(), ok=(), keep_all: bool = True, kept=None, keep=None):
         self.t = list(t)
         self.states = list(states)
         self.ok = list(ok)
+        self.kept = list(kept) if kept is not None else [[None] * len(s) for s in self.states]
         self.keep_all = keep_all
+        self.keep = keep or (lambda carry: None)
 
     def frame(self, t, carries, ok):
         if not self.keep_all:
-            self.t, self.states, self.ok = [], [], []
+            self.t, self.states, self.ok, self.kept = [], [], [], []
         self.t.append(float(t))
         self.states.append([c.state for c in carries])
+        self.kept.append([self.keep(c) for c in carries])
         self.ok.append(np.asarray(ok))
 
     def close(self):
         pass
+
+
+def stack_kept(kept):
+    """The kept values of frames (a list of equally shaped arrays, or of None) as one host
+    array with a leading frame axis, or None."""
+    if not kept or any(k is None for k in kept):
+        return None
+    return np.stack([np.asarray(k) for k in jax.device_get(kept)])
 
 
 class ProgressBar:

@@ -20,7 +20,7 @@
 Caches (bounded, all here or with the object they serve):
 - compiled chunk loops, keyed by the Model, its registry entries, the
   space, the row blocks and the member grouping: `_programs`, 32 entries;
-- compiled EOS calls for frame pressures: `_pressure_program`, 16 entries;
+- compiled frame-pressure calls of a scheme: `_pressure_program`, 16 entries;
 - compiled rebuilds of a sweep's lists after an overflow, keyed by the space: `_rebuild_program`, 16;
 - spaces and neighbour functions: `neighbors.make_space`, `neighbors.make_neighbor_fn`, 64
   each; the cell-list functions its lists share: each `neighbors.NeighborFn`;
@@ -38,14 +38,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxsph import eos as eos_lib
 from jaxsph._jax_md import partition
 from jaxsph.compiler import jit
 from jaxsph.integrators import Carry, blank_carry, first_carry, make_step
 from jaxsph.model import State, as_device
 from jaxsph.kernels import get_kernel
 from jaxsph.neighbors import NeighborConfig, allocate, make_neighbor_fn, make_space, pair_geometry, to_box
-from jaxsph.rhs import make_rhs, row_blocks
+from jaxsph.rhs import row_blocks
+from jaxsph.schemes import resolve
 from jaxsph.status import StatusFlag
 from jaxsph.terms import PairData, model_terms
 
@@ -226,8 +226,12 @@ def _programs(model, terms, sp, rows, members, threshold_sq):
 
 
 @functools.lru_cache(maxsize=16)
-def _pressure_program(eos, batched):
-    fn = functools.partial(eos_lib.pressure, eos)
+def _pressure_program(model, batched):
+    scheme = resolve(model)
+
+    def fn(rho, kept, params):
+        return scheme.pressure(model, rho, kept, params)
+
     return jit(jax.vmap(fn) if batched else fn)
 
 
@@ -275,8 +279,19 @@ class Simulation:
         return make_step(self.model, self.space, rows=self.rows)
 
     @property
+    def scheme(self):
+        """The `schemes.Scheme` the Model names."""
+        return resolve(self.model)
+
+    @property
     def rhs(self):
-        return make_rhs(self.model, self.space, self.rows)
+        """The scheme's right-hand side (`rhs.make_rhs` with its EOS, or without pressure)."""
+        return self.scheme.make_rhs(self.model, self.space, self.rows)
+
+    def kept(self, carry):
+        """What a frame keeps of ``carry``'s scheme state beyond its `State` (the scheme's
+        ``frame``; None where the pressure follows from ρ)."""
+        return self.scheme.frame(carry.scheme)
 
     def prepare(self, state, params):
         """``state`` and ``params`` as device arrays in the working dtype (kinds int32).
@@ -443,15 +458,17 @@ class Simulation:
             new_rows, new_cells = rows + max(4, rows // 4), cells + max(2, cells // 4)
         return new_rows, new_cells
 
-    def pressure(self, rho, params) -> np.ndarray:
-        """EOS pressure of frame densities, through one compiled call (for a sweep's
-        simulation, ``rho`` ``[B, ...]`` with ``params`` leaves ``[B]``)."""
+    def pressure(self, rho, kept, params) -> np.ndarray:
+        """The scheme's pressure of frame densities ``rho`` and what the frames kept of the
+        scheme state (`kept`, stacked like ``rho``; None for WCSPH, whose pressure is
+        EOS(ρ)), through one compiled call (for a sweep's simulation, ``rho`` ``[B, ...]``
+        with ``params`` leaves ``[B]``)."""
         batched = self.members is not None
         # Host arrays go straight to the compiled call (converting them first with jnp.asarray
         # would compile a small program per shape).
         params = jax.tree_util.tree_map(lambda a: a if isinstance(a, jax.Array) else np.asarray(a), params)
         rho = rho if isinstance(rho, jax.Array) else np.asarray(rho)
-        return np.asarray(_pressure_program(self.model.eos, batched)(rho, params))
+        return np.asarray(_pressure_program(self.model, batched)(rho, kept, params))
 
 
 def make_simulation(scene, neighbors: NeighborConfig | None = None, *, members: Members | None = None) -> Simulation:

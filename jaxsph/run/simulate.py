@@ -28,7 +28,7 @@ from jaxsph.neighbors import NeighborConfig
 from jaxsph.rhs import row_blocks
 from jaxsph.results import Frames, Result, Trajectory, decode_status
 from jaxsph.run import checkpoint as checkpoint_lib
-from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, steps_per_interval
+from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, stack_kept, steps_per_interval
 from jaxsph.run.program import make_simulation
 from jaxsph.run.timing import CompileTimer
 from jaxsph.run.validate import check_output, validate, validate_count, validate_params, validate_time
@@ -47,11 +47,11 @@ class _Writer:
     def __init__(self, writer, sim, params):
         self.writer, self.sim, self.params = writer, sim, params
 
-    def append(self, t, state):
-        self.writer.append(t, state.x, state.v, state.rho, self.sim.pressure(state.rho, self.params))
+    def append(self, t, state, kept):
+        self.writer.append(t, state.x, state.v, state.rho, self.sim.pressure(state.rho, kept, self.params))
 
     def frame(self, t, carries, ok):
-        self.append(t, carries[0].state)
+        self.append(t, carries[0].state, self.sim.kept(carries[0]))
 
     def close(self):
         pass
@@ -133,7 +133,7 @@ def simulate(
             n_sub = max_steps
 
         keep = keep_frames or checkpoint is not None
-        store = FrameStore(keep_all=keep)
+        store = FrameStore(keep_all=keep, keep=sim.kept)
         if n_frames > 1:
             store.frame(0.0, [carry], np.ones(1, bool))
         targets = list(frame_targets(t_end, n_frames))
@@ -142,7 +142,7 @@ def simulate(
             if path is not None:
                 remove_stale_temporaries(path)
         if checkpoint is not None and os.path.exists(checkpoint):
-            carry, store = checkpoint_lib.load(checkpoint, digest, carry)
+            carry, store = checkpoint_lib.load(checkpoint, digest, carry, sim.kept)
             targets = targets[len(store.t) - (1 if n_frames > 1 else 0):]
         observers = [store]
         try:
@@ -151,8 +151,8 @@ def simulate(
 
                 writer = _Writer(TrajectoryWriter(output, state.kind, state.m, params, model,
                                                   scene.meta.get("name", "")), sim, params)
-                for t, states in zip(store.t, store.states):
-                    writer.append(t, states[0])
+                for t, states, kept in zip(store.t, store.states, store.kept):
+                    writer.append(t, states[0], kept[0])
                 observers.append(writer)
             if checkpoint is not None:
                 observers.append(checkpoint_lib.Checkpoint(checkpoint, digest, store))
@@ -180,7 +180,7 @@ def simulate(
         x=np.stack([s.x for s in host]) if host else empty[0],
         v=np.stack([s.v for s in host]) if host else empty[0],
         rho=rho,
-        p=sim.pressure(rho, params) if host else empty[1],
+        p=sim.pressure(rho, stack_kept([k[0] for k in store.kept]), params) if host else empty[1],
     )
     result = Result(
         frames=frames, kind=np.asarray(state.kind), status=status, steps=steps, dt=dt, dt_min=dt_min, dt_max=dt_max,

@@ -35,7 +35,8 @@ from jaxsph.errors import ConfigError
 from jaxsph.model import Params
 from jaxsph.neighbors import NeighborConfig
 from jaxsph.results import Frames, SweepResult, decode_status
-from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, frame_times, steps_per_interval
+from jaxsph.run.driver import (FrameStore, Group, ProgressBar, drive, frame_targets, frame_times, stack_kept,
+                               steps_per_interval)
 from jaxsph.run.program import Members, local_mesh, make_simulation
 from jaxsph.run.timing import CompileTimer
 from jaxsph.run.simulate import MAX_STEPS, check_step_count
@@ -190,6 +191,7 @@ def sweep(
         nbrs0 = sim.allocate(state0.x)
         host_batch = jax.tree_util.tree_map(lambda a: np.asarray(a, dtype=sim.dtype), batch)
         frames_x, frames_v, frames_rho, valid_all, statuses, steps_all, dts = [], [], [], [], [], [], []
+        frames_kept = []
         lows, highs = [], []
         regrowths = 0
         n_batches = math.ceil(count / size)
@@ -211,7 +213,7 @@ def sweep(
                 part = slice(k * group, (k + 1) * group)
                 g.dt, g.n_steps = members.shard((dt[part].astype(sim.dtype), n_sub[part]))
 
-            store = FrameStore()
+            store = FrameStore(keep=sim.kept)
             if n_frames > 1:
                 store.frame(0.0, [g.carry for g in groups], np.ones(size, bool))
             observers = [store]
@@ -222,6 +224,7 @@ def sweep(
             # Frames after every member failed repeat the frozen (last good) states.
             while len(store.states) < n_times:
                 store.states.append([c.state for c in carries])
+                store.kept.append([sim.kept(c) for c in carries])
                 store.ok.append(np.zeros(size, bool))
             keep = len(kept)
             host = jax.device_get(store.states)
@@ -232,6 +235,9 @@ def sweep(
             frames_x.append(stacked("x"))
             frames_v.append(stacked("v"))
             frames_rho.append(stacked("rho"))
+            kept_frames = [stack_kept(frame) for frame in store.kept]  # each [members, ...] or None
+            frames_kept.append(None if kept_frames[0] is None else
+                               np.stack([k.reshape((-1,) + k.shape[2:])[:keep] for k in kept_frames], axis=1))
             valid_all.append(np.stack(store.ok, axis=1)[:keep])
             final = jax.device_get([(c.status, c.fail_step, c.t, c.fail_particle, c.step, c.dt_min, c.dt_max)
                                     for c in carries])
@@ -244,7 +250,7 @@ def sweep(
             lows.append(np.where(steps > 0, low, dts[-1]))
             highs.append(np.where(steps > 0, high, dts[-1]))
         rho = np.concatenate(frames_rho)
-        p = sim.pressure(rho, host_batch)
+        p = sim.pressure(rho, None if frames_kept[0] is None else np.concatenate(frames_kept), host_batch)
     frames = Frames(t=frame_times(t_end, n_frames), x=np.concatenate(frames_x),
                     v=np.concatenate(frames_v), rho=rho, p=p)
     return SweepResult(

@@ -1,0 +1,64 @@
+"""Schemes: how one time step advances the particles, and what it owns.
+
+A scheme is one entry of `SCHEMES` (in the spirit of diffrax's solvers: ``init``/``step``
+with a state of their own). It owns
+
+- its carry state (`integrators.Carry.scheme`): leapfrog's cached acceleration and shift,
+  DFSPH's pressure, warm starts and solver counts; made by ``blank``;
+- its step, ``make_advance(model, sp, rows, neighbor_update)`` →
+  ``advance(own, state, nbrs, params, dt) -> (state, own, nbrs)``, unchecked (the status
+  check around it is `integrators.make_step`'s);
+- its right-hand side for `Simulation.rhs` and `Simulation.derivatives`;
+- its dt limit, ``limit(model, params, state, own)`` (a scalar);
+- the pressure it reports for a frame: ``frame(own)`` is what a frame keeps of its carry
+  state beyond the `State` (None for a scheme whose pressure follows from ρ; arrays that
+  keep ``own``'s leading axes, since a sweep's carry has a member axis), and
+  ``pressure(model, rho, kept, params)`` the frame pressure from it, per frame ``[n]``.
+The run layer asks the scheme and knows no equation of state. ``Model.scheme`` names the
+scheme: ``"wcsph"`` resolves with ``Model.integrator`` to ``"wcsph_leapfrog"`` or
+``"wcsph_symplectic_euler"`` (`jaxsph.schemes.wcsph`). `resolve` is called by
+`make_simulation` and the step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+from jaxsph.errors import ConfigError
+
+__all__ = ["SCHEMES", "Scheme", "resolve"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Scheme:
+    """A time-stepping scheme (see the module docstring for each field's contract)."""
+
+    name: str
+    blank: Callable
+    make_advance: Callable
+    make_rhs: Callable
+    limit: Callable
+    frame: Callable
+    pressure: Callable
+
+
+def _registry() -> dict:
+    from jaxsph.schemes import wcsph
+
+    return {
+        "wcsph_leapfrog": wcsph.LEAPFROG,
+        "wcsph_symplectic_euler": wcsph.SYMPLECTIC_EULER,
+    }
+
+
+SCHEMES = _registry()
+"""Entry name → `Scheme`."""
+
+
+def resolve(model) -> Scheme:
+    """The `Scheme` ``model`` names (``Model.scheme``, with ``Model.integrator`` for WCSPH)."""
+    key = f"wcsph_{model.integrator}" if model.scheme == "wcsph" else model.scheme
+    if key not in SCHEMES:
+        raise ConfigError(f"Model.scheme: no scheme entry {key!r}; entries are {sorted(SCHEMES)}")
+    return SCHEMES[key]
