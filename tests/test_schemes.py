@@ -21,7 +21,7 @@ def test_names_resolve_to_the_wcsph_entries():
 
 
 def test_unknown_scheme_is_a_config_error():
-    with pytest.raises(js.ConfigError, match=r"Model.scheme: unknown option 'dfsph'; valid options are \['wcsph'\]"):
+    with pytest.raises(js.ConfigError, match=r"Model.scheme: unknown option 'dfsph'; valid options are \['wcsph'.*\]"):
         js.Model(scheme="dfsph")
 
 
@@ -46,12 +46,18 @@ KEPT = dataclasses.replace(wcsph.LEAPFROG, name="kept", frame=_vertical_accelera
 
 @pytest.fixture(scope="module")
 def kept_scene():
-    patch = pytest.MonkeyPatch()
-    patch.setattr(model_lib, "SCHEME_CHOICES", ("wcsph", "kept"))
-    patch.setitem(schemes.SCHEMES, "kept", KEPT)
+    schemes.register("kept", KEPT, replace=True)
     base = js.scenes.hydrostatic_tank(nx=8, dtype=np.float64)
-    yield base, base.replace(model=base.model.replace(scheme="kept"))
-    patch.undo()
+    return base, base.replace(model=base.model.replace(scheme="kept"))
+
+
+def test_register_refuses_the_wcsph_names_and_silent_overwrites(kept_scene):
+    for name in ("wcsph", "wcsph_leapfrog", ""):
+        with pytest.raises(js.ConfigError, match="schemes.register: a scheme name must be"):
+            schemes.register(name, KEPT)
+    with pytest.raises(js.ConfigError, match="'kept' is registered already"):
+        schemes.register("kept", KEPT)
+    assert "kept" in model_lib.SCHEME_CHOICES
 
 
 def test_frame_pressure_comes_from_the_scheme_state(kept_scene, tmp_path):

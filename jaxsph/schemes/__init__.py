@@ -16,8 +16,8 @@ with a state of their own). It owns
   ``pressure(model, rho, kept, params)`` the frame pressure from it, per frame ``[n]``.
 The run layer asks the scheme and knows no equation of state. ``Model.scheme`` names the
 scheme: ``"wcsph"`` resolves with ``Model.integrator`` to ``"wcsph_leapfrog"`` or
-``"wcsph_symplectic_euler"`` (`jaxsph.schemes.wcsph`). `resolve` is called by
-`make_simulation` and the step.
+``"wcsph_symplectic_euler"`` (`jaxsph.schemes.wcsph`); `register` adds a scheme of one's
+own under a name of its own. `resolve` is called by `make_simulation` and the step.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from collections.abc import Callable
 
 from jaxsph.errors import ConfigError
 
-__all__ = ["SCHEMES", "Scheme", "resolve"]
+__all__ = ["SCHEMES", "Scheme", "register", "resolve"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +54,22 @@ def _registry() -> dict:
 
 SCHEMES = _registry()
 """Entry name → `Scheme`."""
+
+
+def register(name: str, scheme: Scheme, *, replace: bool = False) -> Scheme:
+    """Add ``scheme`` under ``name``, so that ``Model(scheme=name)`` runs it (``replace=True``
+    to change an existing entry). The Model's valid names are the registered ones."""
+    from jaxsph import model as model_lib
+
+    if not isinstance(name, str) or not name or name == "wcsph" or name.startswith("wcsph_"):
+        raise ConfigError(f"schemes.register: a scheme name must be a non-empty string other than the WCSPH "
+                          f"entries, got {name!r}")
+    if name in SCHEMES and not replace:
+        raise ConfigError(f"schemes.register: {name!r} is registered already (pass replace=True)")
+    SCHEMES[name] = scheme
+    if name not in model_lib.SCHEME_CHOICES:
+        model_lib.SCHEME_CHOICES = model_lib.SCHEME_CHOICES + (name,)
+    return scheme
 
 
 def resolve(model) -> Scheme:
