@@ -30,6 +30,7 @@ from jaxsph.status import Status
 __all__ = [
     "TrajectoryWriter",
     "atomic_path",
+    "check_writable",
     "load_result",
     "model_from_json",
     "model_to_json",
@@ -63,18 +64,41 @@ def atomic_path(path):
     process left.
     """
     path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=_temporary_prefix(path), suffix=os.path.splitext(path)[1])
-    os.close(fd)
+    tmp = _temporary_file(path)
     try:
         yield tmp
         os.chmod(tmp, _file_mode())
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except OSError as err:
+            raise ConfigError(f"cannot write {path!r}: {err.strerror or err}") from None
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp)
         raise
+
+
+def _temporary_file(path: str) -> str:
+    """A new, empty temporary file beside ``path`` (`atomic_path`'s), or a `ConfigError`
+    naming ``path`` when it cannot be made there (no such folder and none can be made, no
+    permission, a read-only or full file system, a name too long)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=_temporary_prefix(path), suffix=os.path.splitext(path)[1])
+    except OSError as err:
+        raise ConfigError(f"cannot write {path!r}: {err.strerror or err}") from None
+    os.close(fd)
+    return tmp
+
+
+def check_writable(name: str, path) -> None:
+    """Make and remove a temporary file beside ``path``, as `atomic_path` will: a
+    `ConfigError` naming ``name`` and ``path`` if it cannot be made."""
+    try:
+        os.remove(_temporary_file(os.fspath(path)))
+    except ConfigError as err:
+        raise ConfigError(f"{name}: {err}") from None
 
 
 def remove_stale_temporaries(path) -> list[str]:

@@ -16,8 +16,10 @@ user's coordinates.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -197,7 +199,8 @@ class NeighborFn:
         build its row and cell capacities are at least ``at_least`` (row, cell)."""
         if not self.sized_by_need:
             x_box = jnp.asarray(x_box)  # jax-md's build takes device arrays
-            nbrs = self._fns.allocate(x_box, extra_capacity=extra_capacity)
+            with _jax_md_build():
+                nbrs = self._fns.allocate(x_box, extra_capacity=extra_capacity)
         else:
             nbrs = self._fns.allocate(x_box, extra_capacity=extra_capacity, at_least=at_least)
         if nbrs.cell_list_fn is None:
@@ -208,7 +211,21 @@ class NeighborFn:
 
     def update(self, x_box, nbrs):
         """jax-md's update: the skin check and, where needed, a rebuild (traceable)."""
-        return self._fns.update(x_box, nbrs)
+        if self.sized_by_need:
+            return self._fns.update(x_box, nbrs)
+        with _jax_md_build():
+            return self._fns.update(x_box, nbrs)
+
+
+@contextlib.contextmanager
+def _jax_md_build():
+    """jax-md's dense build under x64 scatters its int64 candidate indices into its int32
+    list (`jax_md.partition`'s ``prune_neighbor_list_dense``), which JAX warns will become an
+    error; the warning is jax-md's own, and only that one is silenced here, while jaxsph's
+    calls stay under the test suite's error filter."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="scatter inputs have incompatible types", category=FutureWarning)
+        yield
 
 
 @functools.lru_cache(maxsize=64)

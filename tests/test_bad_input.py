@@ -4,6 +4,7 @@ and the value, before anything runs; the valid controls still run."""
 
 import importlib
 import os
+import re
 
 import numpy as np
 import pytest
@@ -116,6 +117,24 @@ def test_output_checked_before_the_run(tg, tmp_path):
         js.simulate(tg, 0.1, output=tmp_path / "r.h5", checkpoint=tmp_path / "r.h5")
     with pytest.raises(js.ConfigError, match=r"output: must be a file path, got 3"):
         js.simulate(tg, 0.1, output=3)
+
+
+UNWRITABLE = ["/proc/jaxsph-run.h5", "x" * 300 + ".h5"]  # a file system that takes no files; a name too long
+
+
+@pytest.mark.parametrize("where", ["proc", "long name"])
+def test_an_output_file_that_cannot_be_made_is_a_config_error_naming_it(tg, tmp_path, where):
+    path = UNWRITABLE[0] if where == "proc" else str(tmp_path / UNWRITABLE[1])
+    named = re.escape(repr(path))
+    for argument in ("output", "checkpoint"):
+        with pytest.raises(js.ConfigError, match=rf"{argument}: cannot write {named}: "):
+            js.simulate(tg, 0.1, **{argument: path})
+    with pytest.raises(js.ConfigError, match=rf"cannot write {named}: "):
+        js.io.write_rows(path, [dict(a=1.0)])
+    x = np.asarray(tg.state.x)
+    with pytest.raises(js.ConfigError, match=rf"cannot write {re.escape(repr(path[:-3] + '.png'))}: "):
+        js.viz.render_frame(path[:-3] + ".png", x, np.asarray(tg.state.kind), np.zeros(len(x)))
+    assert not os.path.exists(path)
 
 
 def test_a_domain_whose_neighbour_grid_is_too_large_is_refused(tg):

@@ -15,6 +15,7 @@ import numpy as np
 
 from jaxsph.cell_list import CellGrid
 from jaxsph.errors import ConfigError
+from jaxsph.io import check_writable
 from jaxsph.kinds import FLUID, PAD, WALL
 from jaxsph.neighbors import NeighborConfig, make_space
 
@@ -267,6 +268,7 @@ def check_output(name: str, path) -> str:
     if os.path.isdir(path):
         raise ConfigError(f"{name}: {path!r} is a folder; give the path of a file in it")
     ensure_folder(name, os.path.dirname(os.path.abspath(path)), f"the folder of {path!r}")
+    check_writable(name, path)
     return path
 
 
