@@ -28,7 +28,7 @@ class Carry:
     derivatives), neighbour list, clock, status, the
     stability limit of the state (the scheme's ``limit``, found by the step's status check;
     ``inf`` in a blank carry), and the smallest and largest time step taken (``inf`` and 0
-    before the first; kept by the run's chunk loop, `run.program.make_chunk`, not by the
+    before the first; kept by the run's chunk loop, `run.chunk.make_chunk`, not by the
     step)."""
 
     state: object

@@ -211,7 +211,6 @@ def test_an_overflowed_run_resumes_with_a_list_sized_where_it_stopped():
     and cell), the overflow cleared; where that state asks for no more than the list had,
     what overflowed gets a quarter more room."""
     scene, sim, params, carry, tight = _dam_break_with_a_tight_list()
-    assert sim.resumes_after_overflow
     need = sim.allocate(carry.state.x)
     assert need.idx.shape[1] > tight.nbrs.idx.shape[1] and need.cell_list_capacity > tight.nbrs.cell_list_capacity
 
@@ -221,16 +220,23 @@ def test_an_overflowed_run_resumes_with_a_list_sized_where_it_stopped():
         return dataclasses.replace(carry, nbrs=dataclasses.replace(nbrs, error=error),
                                    status=jnp.asarray(int(js.StatusFlag.NEIGHBOR_OVERFLOW), jnp.int32))
 
+    def resume(stop):
+        """What one run goes on with (`Simulation.recover`): the stopped state itself, not the
+        interval's start, with the steps it has left (none taken here)."""
+        (resumed,), left, pending = sim.recover([carry], [stop], [7], [True])
+        assert left == [7] and pending == [True]
+        return resumed
+
     codes = partition.PartitionErrorCode
-    (resumed,) = sim.resume([stopped(tight.nbrs, codes.CELL_LIST_OVERFLOW)])
+    resumed = resume(stopped(tight.nbrs, codes.CELL_LIST_OVERFLOW))
     assert int(resumed.status) == 0 and int(resumed.step) == int(carry.step)
     assert resumed.nbrs.idx.shape[1] == need.idx.shape[1] and resumed.nbrs.cell_list_capacity == need.cell_list_capacity
     assert not bool(resumed.nbrs.did_buffer_overflow)
     np.testing.assert_array_equal(resumed.nbrs.idx, need.idx)  # built at the stopped state
     rows, cells = carry.nbrs.idx.shape[1], carry.nbrs.cell_list_capacity
-    (more_rows,) = sim.resume([stopped(carry.nbrs, codes.NEIGHBOR_LIST_OVERFLOW)])
+    more_rows = resume(stopped(carry.nbrs, codes.NEIGHBOR_LIST_OVERFLOW))
     assert (more_rows.nbrs.idx.shape[1], more_rows.nbrs.cell_list_capacity) == (rows + max(4, rows // 4), cells)
-    (more_cells,) = sim.resume([stopped(carry.nbrs, codes.CELL_LIST_OVERFLOW)])
+    more_cells = resume(stopped(carry.nbrs, codes.CELL_LIST_OVERFLOW))
     assert (more_cells.nbrs.idx.shape[1], more_cells.nbrs.cell_list_capacity) == (rows, cells + max(2, cells // 4))
 
 

@@ -15,7 +15,9 @@ import jaxsph as js
 from jaxsph._jax_md import partition
 from jaxsph.run import member_params
 from jaxsph.run.driver import Group, drive
-from jaxsph.run.program import Members, make_simulation
+from jaxsph.run import overflow
+from jaxsph.run.members import Members
+from jaxsph.run.program import make_simulation
 from jaxsph.status import StatusFlag
 
 NU = [0.005, 0.02]
@@ -107,7 +109,7 @@ def test_sharded_sweep_equals_unsharded(tmp_path):
 
 
 def test_a_sweeps_regrowth_grows_only_what_overflowed(tgv_small):
-    """A sweep's lists after one member's cell overflow (`Simulation.resume_groups`): the
+    """A sweep's lists after one member's cell overflow (`run.overflow.resume_groups`): the
     cells get a quarter more room, the rows keep theirs (where the stopped states need no
     more), and every member's list is rebuilt where it goes on from without overflowing,
     the overflow cleared and the group still to run."""
@@ -121,7 +123,7 @@ def test_a_sweeps_regrowth_grows_only_what_overflowed(tgv_small):
     error = partition.PartitionError(jnp.asarray([0, cell_overflow], jnp.uint8))
     stopped = dataclasses.replace(carry, status=jnp.asarray([0, int(StatusFlag.NEIGHBOR_OVERFLOW)], jnp.int32),
                                   nbrs=dataclasses.replace(carry.nbrs, error=error))
-    (grown,), _, pending = sim.resume_groups([carry], [stopped], [carry.step])
+    (grown,), _, pending = overflow.resume_groups(sim, [carry], [stopped], [carry.step])
     assert pending == [True] and np.all(np.asarray(grown.status) == 0)
     rows, cells = nbrs.idx.shape[1], nbrs.cell_list_capacity
     assert grown.nbrs.idx.shape[-1] == rows and grown.nbrs.cell_list_capacity == cells + max(2, cells // 4)

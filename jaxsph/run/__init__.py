@@ -3,6 +3,9 @@
     validate.py    checks of a scene and of run arguments (host, before tracing)
     program.py     make_simulation -> Simulation: space, neighbour functions, first carry,
                    compiled chunk loop of a scene (the compiled-program cache)
+    chunk.py       make_chunk: the loop of one frame interval (fixed or adaptive steps)
+    members.py     Members, local_mesh: a sweep's groups of members and their devices
+    overflow.py    recover: how a run goes on after a neighbour-list overflow
     driver.py      drive: the host loop over frame intervals (chunks, overflow regrowth,
                    status) with observers (frame store, progress bar)
     checkpoint.py  checkpoint files of simulate, from the carry's own pytree
@@ -12,7 +15,8 @@
 """
 
 from jaxsph.neighbors import NeighborConfig
-from jaxsph.run.program import Members, Simulation, make_simulation
+from jaxsph.run.members import Members
+from jaxsph.run.program import Simulation, make_simulation
 from jaxsph.run.simulate import rollout, simulate
 from jaxsph.run.sweep import member_params, sweep
 from jaxsph.run.validate import validate

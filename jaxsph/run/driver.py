@@ -3,11 +3,10 @@
 ``drive(sim, groups, targets, observers)`` advances groups of carries (one carry for
 `simulate`; one per group of members for `sweep`) through the frame times ``targets``: for
 each frame interval it dispatches the compiled chunk of every group, reads the status codes
-once, and on a neighbour-list overflow gives the run a larger list and goes on from the
-state where it overflowed (`Simulation.resume`; a sweep's groups on the cell build,
-`Simulation.resume_groups`: those that did not overflow keep their frame, the others go on
-from where they stopped; on jax-md's build every group reruns the interval,
-`Simulation.regrow`), so the result is that of a list that never overflowed. Then each
+once, and on a neighbour-list overflow asks the simulation how to go on
+(`Simulation.recover`, `run.overflow`: a larger list, from the state where it overflowed or
+from the interval's start, as the neighbour build decides), so the result is that of a list
+that never overflowed. Then each
 observer sees the frame. The loop ends after the last frame, or once every member has failed.
 
 Observers are objects with ``frame(t, carries, ok)`` (``ok``: a bool per member) and
@@ -119,17 +118,7 @@ def _drive(sim, groups, targets, observers, interrupted):
             overflow = ((codes & StatusFlag.NEIGHBOR_OVERFLOW) != 0) & ((codes & FAILURE_MASK) == 0)
             if not overflow.any():
                 break
-            # The pairs inside h are those of an ample list either way, so the result is an
-            # ample list's. One run goes on from the state where its list overflowed, with a
-            # new list sized there; so does a sweep's group on the cell build whose list
-            # overflowed, and its other groups keep their frame. jax-md's build reruns.
-            if sim.resumes_after_overflow:
-                n_steps = [n - (c.step - s.step) for n, c, s in zip(n_steps, carries, starts)]
-                starts = sim.resume(carries)
-            elif sim.members is not None and sim.neighbor_fn.sized_by_need:
-                starts, n_steps, pending = sim.resume_groups(starts, carries, n_steps)
-            else:
-                starts = sim.regrow(starts)
+            starts, n_steps, pending = sim.recover(starts, carries, n_steps, pending)
             regrowths += 1
         ok = (codes & FAILURE_MASK) == 0
         if not ok.any():

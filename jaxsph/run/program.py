@@ -12,6 +12,7 @@
     sim.rhs(x, v, rho, m, kind, idx, params)         # the right-hand side (pure)
     sim.derivatives(state, params)    # the right-hand side at a state
     sim.pair_data(x)                  # pair geometry and kernel values at positions x
+    sim.recover(starts, stopped, n_steps, pending)   # carries to go on with after an overflow
 
 ``sim.rows`` are the scene's static row blocks (`rhs.row_blocks`). A sweep's simulation
 (``members=Members(width, mesh)``) runs groups of ``width`` members on each device of
@@ -21,7 +22,8 @@ Caches (bounded, all here or with the object they serve):
 - compiled chunk loops, keyed by the Model, its registry entries, the
   space, the row blocks and the member grouping: `_programs`, 32 entries;
 - compiled frame-pressure calls of a scheme: `_pressure_program`, 16 entries;
-- compiled rebuilds of a sweep's lists after an overflow, keyed by the space: `_rebuild_program`, 16;
+- compiled rebuilds of a sweep's lists after an overflow, keyed by the space:
+  `overflow._rebuild_program`, 16;
 - spaces and neighbour functions: `neighbors.make_space`, `neighbors.make_neighbor_fn`, 64
   each; the cell-list functions its lists share: each `neighbors.NeighborFn`;
 - compiler-option probes: `compiler._accepted`.
@@ -36,146 +38,21 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import PartitionSpec
 
-from jaxsph._jax_md import partition
 from jaxsph.compiler import jit
 from jaxsph.integrators import Carry, blank_carry, first_carry, make_step
-from jaxsph.model import State, as_device
 from jaxsph.kernels import get_kernel
+from jaxsph.model import State, as_device
 from jaxsph.neighbors import NeighborConfig, allocate, make_neighbor_fn, make_space, pair_geometry, to_box
 from jaxsph.rhs import row_blocks
+from jaxsph.run import overflow
+from jaxsph.run.chunk import make_chunk
+from jaxsph.run.members import AXIS, MEMBERS, Members
 from jaxsph.schemes import resolve
-from jaxsph.status import StatusFlag
 from jaxsph.terms import PairData, model_terms
 
-__all__ = ["Members", "Simulation", "make_chunk", "make_simulation"]
-
-_AXIS = "batch"  # the mesh axis a sweep's members are split over
-_MEMBERS = "members"  # the vmapped axis inside a group of members
-
-
-def make_chunk(step, axis_name=None, adaptive_dt=False):
-    """``chunk(carry, params, dt, n_steps, t_frame)``: the steps of one frame interval,
-    stopping early on a failure, then the clock set to the frame time (un-jitted).
-
-    Fixed step: ``n_steps`` steps of ``dt``. With ``adaptive_dt``: before each step, dt is
-    the time left to ``t_frame`` spread evenly over the fewest steps within the carry's
-    stability limit (``Carry.limit``, which the step's status check found), so the last
-    step lands on the frame time; ``n_steps`` is a bound, and an interval that does not
-    end within it sets `StatusFlag.STEP_LIMIT`. A member whose ``Params.dt`` is positive
-    still takes ``n_steps`` steps of ``dt``.
-
-    With ``axis_name`` (the vmapped axis of a sweep) the loop's condition is taken across the
-    batch (``lax.psum``): the loop runs while any member still has steps to take and each
-    member's step is held once it is done. A condition that differed between members would
-    make `vmap` select the whole carry, neighbour list included, after every step.
-    """
-
-    def fixed(carry, params, dt, n_steps):
-        def running(i, cr):
-            return (i < n_steps) & (cr.status == 0)
-
-        def cond(c):
-            i, cr = c
-            if axis_name is None:
-                return running(i, cr)
-            return jax.lax.psum(running(i, cr).astype(jnp.int32), axis_name) > 0
-
-        def body(c):
-            i, cr = c
-            if axis_name is None:
-                return i + 1, step(cr, params, dt)
-            return i + 1, step(cr, params, dt, active=i < n_steps)
-
-        _, out = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry))
-        taken = (out.step > carry.step) & (dt > 0)  # the dt = 0 start is not a time step
-        return out, jnp.where(taken, dt, jnp.inf), jnp.where(taken, dt, 0.0), jnp.ones((), bool)
-
-    def adaptive(carry, params, dt, n_steps, t_frame):
-        def running(c):
-            i, cr, done = c[:3]
-            return (i < n_steps) & (cr.status == 0) & ~done
-
-        def cond(c):
-            if axis_name is None:
-                return running(c)
-            return jax.lax.psum(running(c).astype(jnp.int32), axis_name) > 0
-
-        def body(c):
-            i, cr, done, low, high = c
-            # The time left, spread evenly over the fewest steps within the current limit; a
-            # positive Params.dt keeps the fixed step.
-            left = t_frame - cr.t
-            count = jnp.maximum(jnp.ceil(left / cr.limit), 1.0)
-            given = params.dt > 0
-            step_dt = jnp.where(given, dt, left / count).astype(cr.t.dtype)
-            last = jnp.where(given, i + 1 >= n_steps, count <= 1.0)
-            if axis_name is None:
-                new, active = step(cr, params, step_dt), True
-            else:
-                active = running(c)
-                new = step(cr, params, step_dt, active=active)
-            taken = (new.step > cr.step) & (step_dt > 0)
-            return (i + 1, new, done | (active & last), jnp.where(taken, jnp.minimum(low, step_dt), low),
-                    jnp.where(taken, jnp.maximum(high, step_dt), high))
-
-        # The counters start from the carry's own values, so that under shard_map they vary
-        # along the member axis as the carry does (a constant start would not). A carry
-        # already at a frame time after the start (a sweep member that reached it before
-        # another member's list overflowed, `Simulation.resume_groups`) is done and takes no
-        # step; the first carry's dt = 0 step to t = 0 (`Simulation.init`) is taken.
-        zero_t = carry.t * 0
-        done = (carry.t >= t_frame) & (t_frame > 0)
-        start = ((carry.step * 0).astype(jnp.int32), carry, done, zero_t + jnp.inf, zero_t)
-        _, out, done, low, high = jax.lax.while_loop(cond, body, start)
-        return out, low, high, done | (params.dt > 0)
-
-    def chunk(carry: Carry, params, dt, n_steps, t_frame):
-        t_frame = t_frame.astype(carry.t.dtype)
-        # The step leaves the dt record alone; the loop keeps it outside its own state.
-        inner = dataclasses.replace(carry, dt_min=None, dt_max=None)
-        if not adaptive_dt:
-            out, low, high, done = fixed(inner, params, dt, n_steps)
-        else:
-            out, low, high, done = adaptive(inner, params, dt, n_steps, t_frame)
-        short = (out.status == 0) & ~done  # an adaptive interval that ran out of steps
-        status = out.status | jnp.where(short, int(StatusFlag.STEP_LIMIT), 0)
-        # Land exactly on the frame time (the clock accumulates dt in floating point).
-        return dataclasses.replace(
-            out, status=status, fail_step=jnp.where(short, out.step, out.fail_step),
-            t=jnp.where(status == 0, t_frame, out.t),
-            dt_min=jnp.minimum(carry.dt_min, low).astype(carry.dt_min.dtype),
-            dt_max=jnp.maximum(carry.dt_max, high).astype(carry.dt_max.dtype),
-        )
-
-    return chunk
-
-
-@dataclasses.dataclass(frozen=True)
-class Members:
-    """How a sweep groups its members: ``width`` per device of ``mesh`` (None: one device)."""
-
-    width: int = 1
-    mesh: Mesh | None = None
-
-    @property
-    def group(self) -> int:
-        """Members per call of the chunk loop (devices × width)."""
-        return self.width * (1 if self.mesh is None else self.mesh.devices.size)
-
-    def shard(self, tree):
-        """``tree`` placed on the mesh, split along its leading member axis."""
-        if self.mesh is None:  # device_put: jnp.asarray of a host array compiles a program per shape
-            return jax.tree_util.tree_map(jax.device_put, tree)
-        sharding = NamedSharding(self.mesh, PartitionSpec(_AXIS))
-        return jax.tree_util.tree_map(lambda a: jax.device_put(a, sharding), tree)
-
-
-def local_mesh() -> Mesh | None:
-    """A one-axis mesh over the local devices (None for a single device)."""
-    devices = jax.devices()
-    return Mesh(np.asarray(devices), (_AXIS,)) if len(devices) > 1 else None
+__all__ = ["Simulation", "make_simulation"]
 
 
 @functools.lru_cache(maxsize=32)
@@ -197,7 +74,7 @@ def _programs(model, terms, sp, rows, members, threshold_sq):
         xb = to_box(sp, x)
         d = jax.vmap(sp.displacement)(xb, nbrs.reference_position)
         moved = jnp.max(jnp.sum(d * d, axis=-1)) > threshold_sq
-        anyone = jax.lax.psum(moved.astype(jnp.int32), _MEMBERS) > 0
+        anyone = jax.lax.psum(moved.astype(jnp.int32), MEMBERS) > 0
 
         def rebuild(nb):
             # Move the reference away by half a box so that jax-md's own check fires.
@@ -216,10 +93,10 @@ def _programs(model, terms, sp, rows, members, threshold_sq):
             return jax.tree_util.tree_map(lambda a: a[None], out)
     else:
         step = make_step(model, sp, neighbor_update=update, rows=rows)
-        local = jax.vmap(make_chunk(step, axis_name=_MEMBERS, adaptive_dt=adaptive_dt), in_axes=(0, 0, 0, 0, None),
-                         axis_name=_MEMBERS)
+        local = jax.vmap(make_chunk(step, axis_name=MEMBERS, adaptive_dt=adaptive_dt), in_axes=(0, 0, 0, 0, None),
+                         axis_name=MEMBERS)
     if members.mesh is not None:
-        spec = PartitionSpec(_AXIS)
+        spec = PartitionSpec(AXIS)
         local = jax.shard_map(local, mesh=members.mesh, in_specs=(spec, spec, spec, spec, PartitionSpec()),
                               out_specs=spec)
     return jit(local)
@@ -233,18 +110,6 @@ def _pressure_program(model, batched):
         return scheme.pressure(model, rho, kept, params)
 
     return jit(jax.vmap(fn) if batched else fn)
-
-
-@functools.lru_cache(maxsize=16)
-def _rebuild_program(sp):
-    def rebuild(template, positions, half_box):
-        # The template's reference positions are moved half a box away so that jax-md's skin
-        # check fires and every list is built afresh from its member's positions (wrapped
-        # into the box here, not by an eager call that would compile a program of its own).
-        far = dataclasses.replace(template, reference_position=template.reference_position + half_box[None, :])
-        return jax.vmap(lambda x: far.update(to_box(sp, x)))(positions)
-
-    return jit(rebuild)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -348,115 +213,10 @@ class Simulation:
         zero_dt, one = place((np.zeros(shape, self.dtype), np.ones(shape, np.int32)))
         t0 = jax.device_put(np.zeros((), self.dtype))
         return first_carry(lambda c, p, dt: self.chunk(c, p, dt, one, t0), blank, params, zero_dt)
-
-    def regrow(self, starts: list[Carry]) -> list[Carry]:
-        """The carries ``starts`` with neighbour lists of a larger capacity, built at their
-        positions, to rerun a chunk from its start after an overflow on jax-md's build (on the
-        cell build one run goes on from where it stopped, `resume`, and a sweep's groups
-        `resume_groups`): every row and cell gets half again (one capacity for a sweep's
-        groups)."""
-        if self.members is None:
-            (start,) = starts
-            nbrs = self.allocate(start.state.x, extra_capacity=max(4, start.nbrs.idx.shape[1] // 2))
-            return [dataclasses.replace(start, nbrs=nbrs)]
-        rows, cells = starts[0].nbrs.idx.shape[-1], int(starts[0].nbrs.cell_list_capacity)
-        return self._rebuilt(starts, rows + max(4, rows // 2), cells + max(2, cells // 2))
-
-    def _rebuilt(self, carries: list[Carry], rows: int, cells: int) -> list[Carry]:
-        """A sweep's group ``carries`` with lists of one capacity, at least ``rows`` and
-        ``cells``, built at their positions (one host allocation, then one jitted, vmapped
-        rebuild per group), grown by half again while any of them overflows."""
-        x0 = carries[0].state.x[0]
-        half_box = 0.5 * np.asarray(self.space.box, dtype=x0.dtype)
-        while True:
-            if self.neighbor_fn.sized_by_need:
-                template = self.allocate(x0, at_least=(rows, cells))
-            else:
-                template = self.allocate(x0)
-                extra = max(0, rows - template.idx.shape[1])
-                if extra:
-                    template = self.allocate(x0, extra_capacity=extra)
-            lists = [_rebuild_program(self.space)(template, c.state.x, half_box) for c in carries]
-            if not any(np.any(jax.device_get(nb.did_buffer_overflow)) for nb in lists):
-                return [dataclasses.replace(c, nbrs=self.members.shard(nb)) for c, nb in zip(carries, lists)]
-            rows = int(1.5 * template.idx.shape[1]) + 1
-            cells = int(1.5 * template.cell_list_capacity) + 1
-
-    @property
-    def resumes_after_overflow(self) -> bool:
-        """Whether an overflowed chunk goes on from where it stopped (`resume`): one run on
-        the cell build. A sweep on the cell build goes on group by group (`resume_groups`);
-        jax-md's build reruns the interval (`regrow`)."""
-        return self.members is None and self.neighbor_fn.sized_by_need
-
-    def resume_groups(self, starts: list[Carry], stopped: list[Carry], n_steps: list) -> tuple[list, list, list]:
-        """A sweep's groups after an overflow (cell build): ``(carries, n_steps, pending)``.
-
-        The groups share one capacity, sized over every overflowed member's stopped state
-        (`sized_capacities`) and at least every group's current one. A group none of whose
-        members overflowed keeps what its chunk returned (the frame reached, or a failure)
-        and is not run again (``pending`` False). A group with an overflowed member goes on
-        from what its chunk returned, the overflow cleared, each member with the steps it has
-        left (as `resume` does for one run): a member that reached the frame time or failed
-        takes no step. Every group's list is rebuilt, at the capacity, at the state it goes
-        on from."""
-        flag = int(StatusFlag.NEIGHBOR_OVERFLOW)
-        rows = max(c.nbrs.idx.shape[-1] for c in (*starts, *stopped))
-        cells = max(int(c.nbrs.cell_list_capacity) for c in (*starts, *stopped))
-        overflowed, over = [], []
-        for c in stopped:
-            members = np.flatnonzero(np.atleast_1d(np.asarray(c.status)) & flag)
-            codes = np.atleast_1d(np.asarray(c.nbrs.error.code))
-            overflowed += [(self.allocate(np.asarray(c.state.x[m])), int(codes[m])) for m in members]
-            over.append(len(members) > 0)
-        rows, cells = self.sized_capacities(rows, cells, overflowed)
-        bases, steps_left, pending = [], [], []
-        for start, stop, n, grew in zip(starts, stopped, n_steps, over):
-            if grew:
-                bases.append(dataclasses.replace(stop, status=stop.status & ~flag))
-                steps_left.append(n - (stop.step - start.step))
-            else:
-                bases.append(stop), steps_left.append(n)
-            pending.append(grew)
-        return self._rebuilt(bases, rows, cells), steps_left, pending
-
-    def resume(self, stopped: list[Carry]) -> list[Carry]:
-        """The carry an overflowed chunk returned (its last good state: positions, velocities,
-        densities and cached derivatives of the step before the overflow) with a list built
-        at its positions, sized there (`sized_capacities`), and the overflow cleared, for the
-        chunk to go on from. The pairs inside h are those of any list that holds them all,
-        so the run is that of a list that never overflowed (to rounding: its rows are built at
-        other steps, so their pairs come in another order)."""
-        (stop,) = stopped
-        old = stop.nbrs
-        need = self.allocate(stop.state.x)
-        at_least = self.sized_capacities(old.idx.shape[1], old.cell_list_capacity,
-                                         [(need, int(np.asarray(old.error.code)))])
-        if at_least == (need.idx.shape[1], need.cell_list_capacity):
-            nbrs = need
-        else:
-            nbrs = self.allocate(stop.state.x, at_least=at_least)
-        status = stop.status & ~int(StatusFlag.NEIGHBOR_OVERFLOW)
-        return [dataclasses.replace(stop, nbrs=nbrs, status=status)]
-
-    def sized_capacities(self, rows: int, cells: int, overflowed) -> tuple[int, int]:
-        """Row and cell capacities for lists regrown after an overflow of lists of ``rows``
-        and ``cells``: at least those of the lists allocated at each overflowed state (the
-        allocation's margins at the density there), and where that is no more than before, a
-        quarter more room for the rows or the cells that ran out (``overflowed``: pairs of
-        such a list and the overflowed list's jax-md partition error code)."""
-        new_rows, new_cells, code = rows, cells, 0
-        for need, member_code in overflowed:
-            new_rows, new_cells = max(new_rows, need.idx.shape[1]), max(new_cells, int(need.cell_list_capacity))
-            code |= member_code
-        errors = partition.PartitionErrorCode
-        if code & errors.NEIGHBOR_LIST_OVERFLOW and new_rows <= rows:
-            new_rows = rows + max(4, rows // 4)
-        if code & errors.CELL_LIST_OVERFLOW and new_cells <= cells:
-            new_cells = cells + max(2, cells // 4)
-        if (new_rows, new_cells) == (rows, cells):  # no code to go by: grow both
-            new_rows, new_cells = rows + max(4, rows // 4), cells + max(2, cells // 4)
-        return new_rows, new_cells
+    def recover(self, starts: list[Carry], stopped: list[Carry], n_steps: list, pending: list):
+        """``(carries, n_steps, pending)`` to go on with after a neighbour-list overflow, as
+        the neighbour build decides (`run.overflow.recover`)."""
+        return overflow.recover(self, starts, stopped, n_steps, pending)
 
     def pressure(self, rho, kept, params) -> np.ndarray:
         """The scheme's pressure of frame densities ``rho`` and what the frames kept of the

@@ -5,7 +5,7 @@
 once whatever the number of members, through the same run driver as `simulate`
 (`run.driver.drive`), one group of carries per call of the chunk loop:
 
-- the members form groups of ``devices × vectorize`` (`run.program.Members`); each group is
+- the members form groups of ``devices × vectorize`` (`run.members.Members`); each group is
   one call of the compiled chunk loop, sharded over the local devices (``jax.sharding.Mesh``,
   ``NamedSharding`` and ``jax.shard_map``; under ``jax.distributed`` the same code spans
   hosts). On a device the ``vectorize`` members of a group advance as one vmapped loop (the
@@ -37,7 +37,8 @@ from jaxsph.neighbors import NeighborConfig
 from jaxsph.results import Frames, SweepResult, decode_status
 from jaxsph.run.driver import (FrameStore, Group, ProgressBar, drive, frame_targets, frame_times, stack_kept,
                                steps_per_interval)
-from jaxsph.run.program import Members, local_mesh, make_simulation
+from jaxsph.run.members import Members, local_mesh
+from jaxsph.run.program import make_simulation
 from jaxsph.run.timing import CompileTimer
 from jaxsph.run.simulate import MAX_STEPS, check_step_count
 from jaxsph.run.validate import validate, validate_count, validate_params, validate_time

@@ -1,0 +1,43 @@
+"""How a sweep's members are grouped and placed: `Members` (members per device, the mesh)
+and `local_mesh` (one axis over the local devices, `jax.sharding`)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+__all__ = ["AXIS", "MEMBERS", "Members", "local_mesh"]
+
+AXIS = "batch"
+"""The mesh axis a sweep's members are split over."""
+MEMBERS = "members"
+"""The vmapped axis inside a group of members."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Members:
+    """How a sweep groups its members: ``width`` per device of ``mesh`` (None: one device)."""
+
+    width: int = 1
+    mesh: Mesh | None = None
+
+    @property
+    def group(self) -> int:
+        """Members per call of the chunk loop (devices × width)."""
+        return self.width * (1 if self.mesh is None else self.mesh.devices.size)
+
+    def shard(self, tree):
+        """``tree`` placed on the mesh, split along its leading member axis."""
+        if self.mesh is None:  # device_put: jnp.asarray of a host array compiles a program per shape
+            return jax.tree_util.tree_map(jax.device_put, tree)
+        sharding = NamedSharding(self.mesh, PartitionSpec(AXIS))
+        return jax.tree_util.tree_map(lambda a: jax.device_put(a, sharding), tree)
+
+
+def local_mesh() -> Mesh | None:
+    """A one-axis mesh over the local devices (None for a single device)."""
+    devices = jax.devices()
+    return Mesh(np.asarray(devices), (AXIS,)) if len(devices) > 1 else None
