@@ -30,6 +30,6 @@ __version__ = "0.1.0"
 __all__ = [
     "FLUID", "PAD", "WALL", "ConfigError", "Domain", "Frames", "Model", "NeighborConfig", "Params",
     "Result", "Scene", "SimulationError", "State", "Status", "StatusFlag", "SweepResult", "Trajectory",
-    "density", "eos", "forces", "interpolate", "io", "kernels", "probes", "rollout", "scenes", "schemes", "simulate",
-    "surface_tension", "sweep", "timestep", "validate", "viz", "walls",
+    "density", "eos", "forces", "interpolate", "io", "kernels", "make_simulation", "probes", "rollout", "scenes",
+    "schemes", "simulate", "surface_tension", "sweep", "terms", "timestep", "validate", "viz", "walls",
 ]

@@ -33,7 +33,6 @@ compiled programs. Both give the same list.
 from __future__ import annotations
 
 import concurrent.futures
-import dataclasses
 import math
 import os
 
@@ -42,8 +41,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxsph._jax_md import partition
 
-__all__ = ["CellGrid", "CellNeighborFns", "build", "clamped", "count_neighbors", "host_build", "run_counts", "stable_order",
-           "take"]
+from jaxsph.cell_grid import (CellGrid, blocks, host_take, row_candidates, run_counts, run_table, sorted_cells,
+                               stable_order)
+from jaxsph.pairs import clamped, take
+
+__all__ = ["CellGrid", "CellNeighborFns", "build", "count_neighbors", "host_build", "run_counts", "stable_order"]
 
 _PEC = partition.PartitionErrorCode
 BLOCK_CANDIDATES = 1 << 19
@@ -53,15 +55,6 @@ HOST_ENTRIES = 1 << 26
 (particles × stencil × the fullest run's count) has at most this many entries."""
 HOST_BLOCK_CANDIDATES = 1 << 20
 """Candidates per block of `host_build`."""
-SPLIT = {2: 2, 3: 1}
-"""Cells per cut-off along an axis, by dimension: a row's candidates are the runs of
-2·split + 1 cells along the last axis at (2·split + 1)^(d − 1) offsets. In 2D, 5 runs of 5 cells of
-side cut-off / 2 span 6.25 cut-off² against the 9 of 3 × 3 cells of side cut-off. In 3D at
-split 2 a run is 1.3 dx wide at h = 2 dx and a 0.3 h skin: on a lattice it holds up to 4
-lattice lines, 28 particles against 11 on average, and its capacity undoes the gain; 3D
-grids keep cells of side cut-off, in runs of 3."""
-FINE_CELLS = 1 << 22
-"""The most cells a split grid may have; a larger one has cells of side cut-off."""
 THIN_RUN_ROOM = 1.5
 """Room for this many times a uniform fluid's count in a run of a split grid (2D: a box half
 a cut-off wide and 2.5 long), on top of two standard deviations of a Poisson count. A thin
@@ -71,237 +64,6 @@ held 27–29 particles against a uniform 16.3 (1.65–1.78 times), in Taylor–G
 REUSE_BYTES = 1 << 27
 """`CellNeighborFns.allocate` keeps its last list up to this size, and hands it out again for
 the same positions and capacities."""
-
-
-@dataclasses.dataclass(frozen=True)
-class CellGrid:
-    """The static cell grid of a neighbour box.
-
-    Attributes:
-      cells: cells along each axis.
-      size: side of a cell along each axis (>= the cut-off).
-      box: side lengths of the box.
-      periodic: periodic axes.
-      cutoff: the interaction cut-off.
-      split: cells per cut-off along an axis (a cell's side is at least cutoff / split).
-    """
-
-    cells: tuple[int, ...]
-    size: tuple[float, ...]
-    box: tuple[float, ...]
-    periodic: tuple[bool, ...]
-    cutoff: float
-    split: int = 1
-
-    @classmethod
-    def make(cls, box, periodic, cutoff: float, split: int | None = None) -> CellGrid:
-        """The grid of ``box`` for ``cutoff``, with cells of at least ``cutoff`` / ``split``
-        (`SPLIT` of the dimension where the grid has at most `FINE_CELLS` cells, else 1, when
-        None)."""
-        if split is None:
-            fine = cls.make(box, periodic, cutoff, SPLIT.get(len(box), 1))
-            return fine if fine.count <= FINE_CELLS else cls.make(box, periodic, cutoff, 1)
-        box = np.asarray(box, float)
-        cells = np.maximum(np.floor(box * split / cutoff).astype(int), 1)
-        # A periodic axis of fewer than 2·split + 1 cells would meet one cell from both sides.
-        cells = np.where(np.asarray(periodic) & (cells < 2 * split + 1), 1, cells)
-        return cls(tuple(int(c) for c in cells), tuple((box / cells).tolist()), tuple(box.tolist()),
-                   tuple(bool(p) for p in periodic), float(cutoff), int(split))
-
-    @property
-    def dim(self) -> int:
-        return len(self.cells)
-
-    @property
-    def count(self) -> int:
-        return math.prod(self.cells)
-
-    def reach(self) -> tuple[int, ...]:
-        """The cells within the cut-off of a cell along each axis: ``split``, or none along
-        a periodic axis of one cell."""
-        return tuple(0 if (p and c == 1) else self.split for p, c in zip(self.periodic, self.cells))
-
-    def offsets(self) -> np.ndarray:
-        """The stencil of runs ``[S, d]``: a row's candidates are the runs of the cells at
-        these offsets from its own (none along the last axis, ± `reach` along the others)."""
-        axes = [list(range(-r, r + 1)) for r in self.reach()[:-1]] + [[0]]
-        return np.array(np.meshgrid(*axes, indexing="ij")).reshape(self.dim, -1).T.astype(np.int32)
-
-    def run_volume(self) -> float:
-        """The volume of a run: 2·reach + 1 cells along the last axis."""
-        return math.prod(self.size) * (2 * self.reach()[-1] + 1)
-
-    def cell_of(self, x, xp=jnp):
-        """Integer cell coordinates ``[n, d]`` of positions ``x`` (clipped to the grid), with
-        the array module ``xp`` (jax.numpy under `jit`, numpy on the host: the same cells, as
-        both divide and floor in the positions' dtype)."""
-        size = xp.asarray(self.size, x.dtype)
-        upper = np.asarray(self.cells, np.int32) - 1
-        return xp.clip(xp.floor(x / size).astype(np.int32), 0, upper)
-
-    def linear(self, c, xp=jnp):
-        """Linear cell index of integer coordinates ``c`` ``[..., d]`` (the last axis fastest,
-        as in a lattice's particle order)."""
-        mult = np.cumprod([1] + list(self.cells[:0:-1]))[::-1].astype(np.int32)
-        return xp.sum(c * mult, axis=-1)
-
-
-def clamped(i, rows: int):
-    """Non-negative indices ``i`` as gather indices into ``rows`` rows: anything above
-    ``rows`` − 1 (a list's padding index n) clamped to it, unsigned, so that a gather through
-    `take` needs no index normalisation or bounds handling of its own (the caller masks what
-    a clamped index reads)."""
-    return jnp.minimum(i, rows - 1).astype(jnp.uint32)
-
-
-def take(a, i):
-    """Rows ``a[i]`` of ``a`` at indices made by `clamped`: a gather with no index
-    normalisation or bounds handling (docs/architecture.md, Gathers)."""
-    return jnp.asarray(a).at[i].get(mode="promise_in_bounds")
-
-
-def _run_lengths(grid: CellGrid, counts, xp):
-    """Each cell's run count ``[lines, width]`` (`_run_table`) and its first cell along the
-    line, from the cells' counts ``counts`` (array module ``xp``)."""
-    width, reach = grid.cells[-1], grid.reach()[-1]
-    per_line = counts.reshape(-1, width)
-    c0 = xp.broadcast_to(xp.arange(width, dtype=np.int32)[None, :], per_line.shape)
-    if grid.periodic[-1]:
-        first = xp.mod(c0 - reach, width)
-        count = sum(xp.roll(per_line, -o, axis=1) for o in range(-reach, reach + 1))
-    else:
-        first = xp.maximum(c0 - reach, 0)
-        last = xp.minimum(c0 + reach, width - 1)
-        ends = xp.cumsum(per_line, axis=1)
-        count = xp.take_along_axis(ends, last, axis=1) - xp.take_along_axis(ends - per_line, first, axis=1)
-    return count, first
-
-
-def _run_table(grid: CellGrid, order, counts, capacity: int, n: int, xp, gather):
-    """The runs of the cells ``[cells + 1, capacity]`` and the fullest run's count.
-
-    A cell's run is the particles of the cells within `CellGrid.reach` of it along the last
-    axis (a line of the grid, wrapped on a periodic axis), taken from ``order`` (the
-    particles sorted by cell, the last axis fastest, so that a line's cells are contiguous
-    in it) from the run's first cell on and padded with n; the extra row is empty, for the
-    runs beyond a wall-bounded edge. ``counts`` is each cell's count, ``xp`` the array
-    module and ``gather(a, i)`` reads rows ``a[i]`` at indices it clamps to ``a``."""
-    width = grid.cells[-1]
-    count, first = _run_lengths(grid, counts, xp)
-    starts = (xp.cumsum(counts) - counts).reshape(-1, width)
-    line_start = starts[:, :1]
-    line_len = xp.sum(counts.reshape(-1, width), axis=1, keepdims=True)
-    offset = xp.take_along_axis(starts, first, axis=1) - line_start
-    slot = xp.arange(capacity, dtype=np.int32)
-    within = xp.mod(offset.reshape(-1)[:, None] + slot[None, :], xp.maximum(line_len, 1).repeat(width)[:, None])
-    at = xp.broadcast_to(line_start, count.shape).reshape(-1)[:, None] + within
-    table = xp.where(slot[None, :] < count.reshape(-1)[:, None], gather(order, at), n)
-    table = xp.concatenate([table, xp.full((1, capacity), n, np.int32)]).astype(np.int32)
-    return table, xp.max(count)
-
-
-def run_counts(grid: CellGrid, x) -> int:
-    """The fullest run's count (`_run_table`) of host positions ``x`` (box frame)."""
-    x = np.asarray(x)
-    if x.shape[0] == 0:
-        return 0
-    cid = grid.linear(grid.cell_of(x, np), np)
-    return int(np.max(_run_lengths(grid, np.bincount(cid, minlength=grid.count), np)[0]))
-
-
-def _row_candidates(grid: CellGrid, rows, x_rows, c_rows, x_pad, table, n: int, xp, gather):
-    """The candidates of ``rows`` (positions ``x_rows`` and cells ``c_rows``, ``[B, d]``):
-    the particles of the runs of the cells around each row's (`CellGrid.offsets`), ``[B,
-    S·run capacity]``, in the stencil's order; the mask of those closer than the cut-off (minimum image on periodic
-    axes; never the row itself, and none for padding rows n), and their squared distances
-    in the positions' dtype. ``x_pad`` is the positions with a row for index n; ``xp`` and
-    ``gather`` as in `_run_table`. The compiled build and `host_build` both use it."""
-    d = grid.dim
-    nc = c_rows[:, None, :] + grid.offsets()[None, :, :]  # [B, S, d]
-    inside = xp.ones(nc.shape[:2], bool)
-    axes = []
-    for a in range(d):
-        if grid.periodic[a]:
-            axes.append(xp.mod(nc[..., a], grid.cells[a]))
-        else:
-            inside = inside & (nc[..., a] >= 0) & (nc[..., a] < grid.cells[a])
-            axes.append(nc[..., a])
-    ncid = xp.where(inside, grid.linear(xp.stack(axes, axis=-1), xp), grid.count)
-    cand = gather(table, ncid).reshape(rows.shape[0], -1)
-    r2 = xp.zeros(cand.shape, x_pad.dtype)
-    for a in range(d):
-        dxa = x_rows[:, a, None] - gather(x_pad[:, a], cand)
-        if grid.periodic[a]:
-            length = xp.asarray(grid.box[a], x_pad.dtype)
-            dxa = dxa - length * xp.round(dxa / length)
-        r2 = r2 + dxa * dxa
-    cutoff_sq = xp.asarray(grid.cutoff ** 2, x_pad.dtype)
-    mask = (r2 < cutoff_sq) & (cand < n) & (cand != rows[:, None]) & (rows[:, None] < n)
-    return cand, mask, r2
-
-
-def _take(a, i):
-    return take(a, clamped(i, a.shape[0]))
-
-
-def _host_take(a, i):
-    return a[np.minimum(i, a.shape[0] - 1)]
-
-
-def stable_order(keys, bound: int):
-    """``jnp.argsort(keys, stable=True)`` (int32) of integer ``keys`` ``[n]`` in [0, ``bound``),
-    as a least-significant-digit radix sort whose passes are sorts of one uint32 key each.
-
-    A pass packs a digit of the keys above each particle's position in the current order
-    (log2 n bits) and sorts those packed keys: they are distinct, so the order is the stable
-    one, and the position is read back from the low bits. As many passes as the keys' bits
-    need digits of 32 − log2 n bits (one pass where both fit in 32 bits; at a million
-    particles, two for up to 2^24 keys). XLA:CPU sorts one key with the type's own comparison,
-    where an argsort sorts a key and an index through a comparison routine called per pair
-    (docs/architecture.md, The neighbour build)."""
-    n = keys.shape[0]
-    position_bits = max(1, (n - 1).bit_length())  # at most 31: the list's indices are int32
-    key_bits = max(1, (int(bound) - 1).bit_length())
-    passes = -(-key_bits // (32 - position_bits))
-    digit_bits = -(-key_bits // passes)
-    position = jnp.arange(n, dtype=jnp.uint32)
-    low = jnp.uint32((1 << position_bits) - 1)
-    order = jnp.arange(n, dtype=jnp.int32)
-    current = keys.astype(jnp.uint32)  # the keys in the current order
-    for p in range(passes):
-        digit = (current >> (p * digit_bits)) & jnp.uint32((1 << digit_bits) - 1)
-        moved = jax.lax.sort((digit << position_bits) | position) & low  # positions, stably sorted by digit
-        order, current = take(order, moved), take(current, moved)
-    return order
-
-
-def _sorted_cells(grid: CellGrid, x, run_capacity: int):
-    """Cell coordinates, cell order of the particles, the run table and its largest count."""
-    ci = grid.cell_of(x)
-    cid = grid.linear(ci)
-    order = stable_order(cid, grid.count)
-    counts = jnp.zeros(grid.count, jnp.int32).at[cid].add(1)
-    return (ci, order) + _run_table(grid, order, counts, run_capacity, x.shape[0], jnp, _take)
-
-
-def _blocks(grid: CellGrid, x, ci, order, table, row_fn, candidates: int):
-    """``row_fn(rows, candidates, mask, r2)`` over the rows in cell order, in blocks of about
-    ``candidates`` candidates (at least 64 rows): ``mask`` marks the candidates closer than
-    the cut-off, ``r2`` their squared distances."""
-    n, d = x.shape
-    per_row = len(grid.offsets()) * table.shape[1]
-    block = max(1, min(max(64, candidates // per_row), n))
-    n_blocks = -(-n // block)
-    rows = jnp.concatenate([order, jnp.full((n_blocks * block - n,), n, jnp.int32)]).reshape(n_blocks, block)
-    x_pad = jnp.concatenate([x, jnp.zeros((1, d), x.dtype)])
-    c_pad = jnp.concatenate([ci, jnp.zeros((1, d), jnp.int32)])
-
-    def one(r):
-        # Rows n pad the last block: they have no pairs.
-        cand, mask, r2 = _row_candidates(grid, r, _take(x_pad, r), _take(c_pad, r), x_pad, table, n, jnp, _take)
-        return row_fn(r, cand, mask, r2)
-
-    return jax.lax.map(one, rows)
 
 
 def _ball_volume(dim: int, radius: float) -> float:
@@ -325,12 +87,12 @@ def count_neighbors(grid: CellGrid, x, run_capacity: int, candidates: int = BLOC
     The density of a particle is (1 + Σ_j w_ij) / ∫ w dV with w = (1 − r²/R²)² over the ball
     of the cut-off R. Where a count jumps by a whole lattice shell as the cut-off crosses
     one, this density does not: it is the fluid's, ordered or not."""
-    ci, order, table, _ = _sorted_cells(grid, x, run_capacity)
+    ci, order, table, _ = sorted_cells(grid, x, run_capacity)
 
     def most(r, cand, mask, r2):
         return jnp.max(jnp.sum(mask, axis=1)), _density_of_rows(grid, mask, r2)
 
-    counts, density = _blocks(grid, x, ci, order, table, most, candidates)
+    counts, density = blocks(grid, x, ci, order, table, most, candidates)
     return jnp.max(counts), jnp.max(density)
 
 
@@ -353,13 +115,13 @@ def host_build(grid: CellGrid, x: np.ndarray, run_capacity: int, candidates: int
     ci = grid.cell_of(x, np)
     cid = grid.linear(ci, np)
     order = np.argsort(cid, kind="stable").astype(np.int32)  # jnp.argsort's order
-    table, _ = _run_table(grid, order, np.bincount(cid, minlength=grid.count), run_capacity, n, np, _host_take)
+    table, _ = run_table(grid, order, np.bincount(cid, minlength=grid.count), run_capacity, n, np, host_take)
     x_pad = np.concatenate([x, np.zeros((1, d), x.dtype)])
     block = max(1, candidates // (len(grid.offsets()) * run_capacity))
 
     def one(lo):
         rows = np.arange(lo, min(lo + block, n), dtype=np.int32)
-        cand, mask, r2 = _row_candidates(grid, rows, x[rows], ci[rows], x_pad, table, n, np, _host_take)
+        cand, mask, r2 = row_candidates(grid, rows, x[rows], ci[rows], x_pad, table, n, np, host_take)
         counts = mask.sum(axis=1)
         width = int(counts.max())
         packed = np.full((len(rows), width), n, np.int32)
@@ -423,7 +185,7 @@ def build(grid: CellGrid, x, run_capacity: int, capacity: int, candidates: int =
     # The list is piecewise constant in x: no derivative flows through it, and none of the
     # build's intermediates is kept for a backward pass.
     x = jax.lax.stop_gradient(x)
-    ci, order, table, max_run = _sorted_cells(grid, x, run_capacity)
+    ci, order, table, max_run = sorted_cells(grid, x, run_capacity)
 
     def pack(r, cand, mask, r2):
         cs = _row_prefix_count(mask, run_capacity)
@@ -435,7 +197,7 @@ def build(grid: CellGrid, x, run_capacity: int, capacity: int, candidates: int =
         packed = jnp.full((r.shape[0] * width,), n, jnp.int32).at[flat].set(cand.reshape(-1), mode="drop")
         return packed.reshape(-1, width)[:, :capacity], jnp.max(cs[:, -1])
 
-    packed, most = _blocks(grid, x, ci, order, table, pack, candidates)
+    packed, most = blocks(grid, x, ci, order, table, pack, candidates)
     in_cell_order = packed.reshape(-1, capacity)[:n]
     inverse = jnp.zeros(n, jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
     idx = take(in_cell_order, clamped(inverse, n))

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxsph.kinds import FLUID
-from jaxsph.neighbors import gather, gather_vector, own, pair_difference, pair_sum, slot_sums
+from jaxsph.pairs import gather, gather_vector, own, pair_difference, pair_sum, slot_sums
 
 __all__ = [
     "concentration_gradient",

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxsph.neighbors import PairVec, gather, own, pair_difference
+from jaxsph.pairs import PairVec, gather, own, pair_difference
 
 __all__ = [
     "gravity_acceleration",

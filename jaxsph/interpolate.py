@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxsph.kernels import Kernel
-from jaxsph.neighbors import gather, pair_geometry, pair_sum
+from jaxsph.pairs import gather, pair_geometry, pair_sum
 
 __all__ = ["gradient", "gradient_difference", "interpolate"]
 

@@ -34,7 +34,7 @@ from jaxsph import density as density_lib
 from jaxsph import forces
 from jaxsph.kernels import get_kernel
 from jaxsph.kinds import FLUID, WALL, kind_block
-from jaxsph.neighbors import gather, pair_geometry
+from jaxsph.pairs import gather, pair_geometry
 from jaxsph.terms import Context, PairData, model_terms
 from jaxsph.walls import wall_rows as wall_rows_values
 

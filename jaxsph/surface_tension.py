@@ -26,7 +26,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxsph.kinds import FLUID
-from jaxsph.neighbors import PairVec, gather, gather_vector
+from jaxsph.pairs import PairVec, gather, gather_vector
 
 __all__ = [
     "NORMAL_THRESHOLD",

@@ -39,7 +39,7 @@ from jaxsph import density as density_lib
 from jaxsph import eos as eos_lib
 from jaxsph import forces, surface_tension, walls
 from jaxsph.errors import ConfigError
-from jaxsph.neighbors import PairVec, Pairs, row_block
+from jaxsph.pairs import PairVec, Pairs, row_block
 
 __all__ = [
     "DENSITY",

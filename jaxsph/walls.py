@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxsph.kinds import FLUID, WALL
-from jaxsph.neighbors import gather, gather_vector, own, row_block
+from jaxsph.pairs import gather, gather_vector, own, row_block
 
 __all__ = ["WallValues", "free_slip_velocity", "no_slip_velocity", "wall_rows", "wall_values"]
 

@@ -7,9 +7,9 @@ def test_exported_names_are_pinned():
     assert sorted(js.__all__) == sorted([
         "ConfigError", "Domain", "FLUID", "Frames", "Model", "NeighborConfig", "PAD", "Params",
         "Result", "Scene", "SimulationError", "State", "Status", "StatusFlag", "SweepResult",
-        "Trajectory", "WALL", "density", "eos", "forces", "interpolate", "io", "kernels", "probes",
-        "rollout", "scenes", "schemes", "simulate", "surface_tension", "sweep", "timestep", "validate", "viz",
-        "walls",
+        "Trajectory", "WALL", "density", "eos", "forces", "interpolate", "io", "kernels", "make_simulation",
+        "probes", "rollout", "scenes", "schemes", "simulate", "surface_tension", "sweep", "terms", "timestep",
+        "validate", "viz", "walls",
     ])
     for name in js.__all__:
         assert hasattr(js, name)

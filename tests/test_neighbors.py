@@ -11,7 +11,8 @@ import pytest
 
 import jaxsph as js
 from jaxsph._jax_md import partition
-from jaxsph.cell_list import CellGrid, CellNeighborFns, host_build, run_counts, stable_order
+from jaxsph.cell_grid import CellGrid, run_counts, stable_order
+from jaxsph.cell_list import CellNeighborFns, host_build
 from jaxsph.neighbors import make_neighbor_fn, make_space, to_box
 
 
@@ -138,19 +139,19 @@ def test_the_radix_cell_order_is_the_stable_argsort(n, bound):
 
 
 def test_a_split_grid_too_large_falls_back_to_cells_of_the_cut_off():
-    """The default 2D grid splits its cells (`cell_list.SPLIT`) unless that would make more
-    than `cell_list.FINE_CELLS` cells; then its cells are of side cut-off, as a 3D grid's."""
-    from jaxsph import cell_list
+    """The default 2D grid splits its cells (`cell_grid.SPLIT`) unless that would make more
+    than `cell_grid.FINE_CELLS` cells; then its cells are of side cut-off, as a 3D grid's."""
+    from jaxsph import cell_grid
 
-    box, periodic, split = (1.0, 1.0), (True, True), cell_list.SPLIT[2]
-    assert split > 1 and cell_list.SPLIT[3] == 1
+    box, periodic, split = (1.0, 1.0), (True, True), cell_grid.SPLIT[2]
+    assert split > 1 and cell_grid.SPLIT[3] == 1
     fine = CellGrid.make(box, periodic, 0.1)
     assert fine.split == split and fine.count == (10 * split) ** 2
     assert CellGrid.make((1.0, 1.0, 1.0), (True,) * 3, 0.1).cells == (10, 10, 10)
-    cutoff = split / np.sqrt(cell_list.FINE_CELLS) * 0.99
+    cutoff = split / np.sqrt(cell_grid.FINE_CELLS) * 0.99
     large = CellGrid.make(box, periodic, cutoff)
-    assert large.split == 1 and large.count <= cell_list.FINE_CELLS
-    assert CellGrid.make(box, periodic, cutoff, split).count > cell_list.FINE_CELLS
+    assert large.split == 1 and large.count <= cell_grid.FINE_CELLS
+    assert CellGrid.make(box, periodic, cutoff, split).count > cell_grid.FINE_CELLS
 
 
 def test_the_default_skin_is_the_dimensions_and_a_given_one_is_kept(tgv_small):
@@ -393,7 +394,7 @@ def test_slot_sums_are_the_sums_over_the_slots_and_their_gradients(count):
     assert len(sums) == count
     reductions = [e.primitive.name for e in jax.make_jaxpr(js.neighbors.slot_sums)(*arrays).eqns
                   if e.primitive.name.startswith("reduce")]
-    assert reductions == (["reduce"] if count >= js.neighbors.VARIADIC_SUMS else ["reduce_sum"] * count)
+    assert reductions == (["reduce"] if count >= js.pairs.VARIADIC_SUMS else ["reduce_sum"] * count)
     for a, s in zip(arrays, sums):
         np.testing.assert_allclose(s, np.sum(np.broadcast_to(np.asarray(a), (7, 45)), axis=1), rtol=1e-13)
 

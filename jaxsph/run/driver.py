@@ -29,7 +29,6 @@ import threading
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxsph.status import FAILURE_MASK, StatusFlag

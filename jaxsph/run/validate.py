@@ -13,7 +13,7 @@ import os
 
 import numpy as np
 
-from jaxsph.cell_list import CellGrid
+from jaxsph.cell_grid import CellGrid
 from jaxsph.errors import ConfigError
 from jaxsph.io import check_writable
 from jaxsph.kinds import FLUID, PAD, WALL
