@@ -193,6 +193,7 @@ def _interrupted(out, checkpointed):
 def _run(args):
     import jaxsph as js
     from jaxsph import io, viz
+    from jaxsph.results import dt_words
 
     _check_field(args.field)
     if args.frames is not None and args.frames < 1:
@@ -230,7 +231,8 @@ def _run(args):
     if failure is not None:
         print(f"{args.scene}: {failure}", file=sys.stderr)
     t_last = res.frames.t[-1] if len(res.frames.t) else 0.0
-    print(f"{args.scene}: {res.status.message}; {res.steps} steps of dt = {res.dt:.3g} s to t = {t_last:.4g} s, "
+    steps = f"{res.steps} steps of dt = {dt_words(res.dt, res.dt_min, res.dt_max)}"
+    print(f"{args.scene}: {res.status.message}; {steps} to t = {t_last:.4g} s, "
           f"{scene.state.n} particles, {wall:.1f} s wall ({res.compile_time:.1f} s compiling); files in {out}")
     return 0 if res.status.ok else 1
 

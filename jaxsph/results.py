@@ -7,6 +7,7 @@ them): it imports neither.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -116,6 +117,15 @@ class SweepResult:
     kind: np.ndarray
     dt_min: np.ndarray | None = None
     dt_max: np.ndarray | None = None
+
+
+def dt_words(dt: float, dt_min: float, dt_max: float) -> str:
+    """The time steps of a run in words: ``"2.5e-03 s"`` for one step size (to four digits),
+    ``"1.2e-03-2.5e-03 s (mean 1.9e-03 s)"`` for an adaptive run's range and mean."""
+    low, high = f"{dt_min:.4g}", f"{dt_max:.4g}"
+    if low == high or not (math.isfinite(dt_min) and math.isfinite(dt_max)):
+        return f"{dt:.4g} s"
+    return f"{low}-{high} s (mean {dt:.4g} s)"
 
 
 def decode_status(code, fail_step, t, fail_particle) -> Status:

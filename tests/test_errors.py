@@ -175,3 +175,12 @@ def test_bad_scene_arguments():
 def test_config_error_is_a_value_error():
     assert issubclass(js.ConfigError, ValueError)
     assert issubclass(js.SimulationError, RuntimeError)
+
+
+def test_time_steps_in_words_give_one_step_or_the_range_and_mean():
+    from jaxsph.results import dt_words
+
+    assert dt_words(2.5e-3, 2.5e-3, 2.5e-3) == "0.0025 s"
+    assert dt_words(2.5e-3, 2.50001e-3, 2.50004e-3) == "0.0025 s"  # equal to four digits
+    assert dt_words(1.9e-3, 1.2e-3, 2.5e-3) == "0.0012-0.0025 s (mean 0.0019 s)"
+    assert dt_words(1e-3, float("inf"), 0.0) == "0.001 s"  # no step taken

@@ -26,7 +26,7 @@ from jaxsph.io import remove_stale_temporaries
 from jaxsph.model import Params, State
 from jaxsph.neighbors import NeighborConfig
 from jaxsph.rhs import row_blocks
-from jaxsph.results import Frames, Result, Trajectory, decode_status
+from jaxsph.results import Frames, Result, Trajectory, decode_status, dt_words
 from jaxsph.run import checkpoint as checkpoint_lib
 from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, stack_kept, steps_per_interval
 from jaxsph.run.program import make_simulation
@@ -194,7 +194,7 @@ def simulate(
         where = f"particle {particle} at x = {np.asarray(carry.state.x[particle])}" if particle >= 0 else "the whole system"
         failure = SimulationError(
             f"simulation failed at step {status.step} (t = {status.time:.6g} s): {status.message}; "
-            f"first failing: {where}; dt used {_dt_words(dt, dt_min, dt_max)}, the stability limits allow "
+            f"first failing: {where}; dt used {dt_words(dt, dt_min, dt_max)}, the stability limits allow "
             f"{stable:.4g} s at the last good state",
             status=status, step=status.step, time=status.time, particle=particle,
             stable_dt=stable, result=result,
@@ -207,10 +207,6 @@ def simulate(
     if failure is not None and throw:
         raise failure
     return result
-
-
-def _dt_words(dt, dt_min, dt_max) -> str:
-    return f"{dt:.4g} s" if dt_min == dt_max else f"{dt_min:.4g}-{dt_max:.4g} s"
 
 
 def check_step_count(steps: int, dt: float, t_end, max_steps: int) -> None:
