@@ -494,3 +494,47 @@ def test_adaptive_interval_that_does_not_end_within_its_bound_stops_with_the_ste
     assert int(out.status) == int(js.StatusFlag.STEP_LIMIT) and int(out.step) == 3
     assert not js.Status(int(out.status)).ok and "did not reach the frame time" in js.Status(int(out.status)).message
     assert float(out.t) == pytest.approx(3 * float(out.dt_max), rel=0.2)
+
+
+class _Speeds:
+    """A user's observer object: the largest speed of each frame, and whether it was closed."""
+
+    def __init__(self):
+        self.t, self.speed, self.closed = [], [], False
+
+    def frame(self, t, state):
+        self.t.append(t)
+        self.speed.append(float(np.max(np.linalg.norm(np.asarray(state.v), axis=1))))
+
+    def close(self):
+        self.closed = True
+
+
+def test_user_observers_see_every_frame_in_order(tmp_path):
+    scene = js.scenes.taylor_green(nx=12, h_over_dx=3.0)
+    seen = []
+    speeds = _Speeds()
+    res = js.simulate(scene, t_end=0.02, n_frames=3, observers=[lambda t, s: seen.append((t, np.asarray(s.x))),
+                                                                speeds])
+    np.testing.assert_array_equal([t for t, _ in seen], res.frames.t)
+    for (_, x), x_frame in zip(seen, res.frames.x):
+        np.testing.assert_array_equal(x, x_frame)
+    np.testing.assert_allclose(speeds.speed, np.max(np.linalg.norm(res.frames.v, axis=-1), axis=1))
+    assert speeds.closed
+    # A run resumed from its checkpoint shows its observers the frames the checkpoint held too.
+    path = tmp_path / "c.h5"
+    js.simulate(scene, t_end=0.02, n_frames=3, checkpoint=path)
+    again = _Speeds()
+    js.simulate(scene, t_end=0.02, n_frames=3, checkpoint=path, observers=[again])
+    np.testing.assert_array_equal(again.t, res.frames.t)
+
+
+@pytest.mark.parametrize("observers, pattern", [
+    (print, r"observers: must be a list of observers, got <built-in function print>"),
+    ([3], r"observers\[0\]: must be a callable f\(t, state\) or have a frame\(t, state\) method, got 3"),
+    ([print, "x"], r"observers\[1\]: must be a callable .* got 'x'"),
+])
+def test_bad_observers_are_config_errors(observers, pattern):
+    scene = js.scenes.taylor_green(nx=12, h_over_dx=3.0)
+    with pytest.raises(js.ConfigError, match=pattern):
+        js.simulate(scene, t_end=0.02, n_frames=3, observers=observers)

@@ -2,8 +2,8 @@
 
 `simulate` validates on the host, makes the scene's `Simulation` (space, neighbour list with
 a skin, compiled chunk loop), starts from its first carry and hands one group to the run
-driver (`run.driver.drive`), with the frame store, the HDF5 writer, the checkpoint and the
-progress bar as observers. dt and the step count are traced, so new `Params` never
+driver (`run.driver.drive`), with the frame store, the HDF5 writer, the checkpoint, the
+progress bar and the user's own (``observers=``) as observers. dt and the step count are traced, so new `Params` never
 recompile. Frames land at exact times t_k = k·t_end/(F − 1): dt is the largest value below
 the stability limit that divides the frame interval.
 
@@ -41,6 +41,42 @@ MAX_STEPS = 1_000_000
 __all__ = ["MAX_STEPS", "check_step_count", "rollout", "simulate"]
 
 
+class _User:
+    """Observer that hands each frame's time and `State` to a user's observer: a callable
+    ``f(t, state)`` or an object with ``frame(t, state)`` (and, optionally, ``close()``)."""
+
+    def __init__(self, observer):
+        self.observer = observer
+        self._frame = observer.frame if hasattr(observer, "frame") else observer
+
+    def show(self, t, state):
+        self._frame(float(t), state)
+
+    def frame(self, t, carries, ok):
+        self.show(t, carries[0].state)
+
+    def close(self):
+        close = getattr(self.observer, "close", None)
+        if callable(close):
+            close()
+
+
+def _user_observers(observers) -> list:
+    """``observers`` as `_User` adapters, or a ConfigError naming the one that is neither
+    callable nor has a ``frame`` method."""
+    if observers is None:
+        return []
+    if callable(observers) or hasattr(observers, "frame") or isinstance(observers, (str, bytes)):
+        raise ConfigError(f"observers: must be a list of observers, got {observers!r}")
+    users = []
+    for i, observer in enumerate(observers):
+        if not (callable(getattr(observer, "frame", None)) or callable(observer)):
+            raise ConfigError(f"observers[{i}]: must be a callable f(t, state) or have a frame(t, state) method, "
+                              f"got {observer!r}")
+        users.append(_User(observer))
+    return users
+
+
 class _Writer:
     """Observer that appends each frame to a `jaxsph.io.TrajectoryWriter`."""
 
@@ -69,6 +105,7 @@ def simulate(
     checkpoint=None,
     keep_frames: bool = True,
     max_steps: int = MAX_STEPS,
+    observers=None,
 ) -> Result:
     """Run ``scene`` to ``t_end`` and save ``n_frames`` frames at exact, equally spaced times.
 
@@ -98,6 +135,12 @@ def simulate(
         one (False: for long runs streamed to ``output``; with a ``checkpoint`` the frames are
         held all the same, since a resume writes them again).
       max_steps: refuse (ConfigError, before the run) a run that needs more steps than this.
+      observers: a list of the user's observers of the run, each a callable ``f(t, state)``
+        or an object with ``frame(t, state)`` and, optionally, ``close()`` (called once the
+        run ends): each sees every frame in order, t = 0 (with more than one frame) and a
+        checkpoint's frames included, with the frame's `State` (device arrays), as the
+        frames and the output file do; e.g. to save a function of the state per frame or
+        to write another file format (diffrax's ``SaveAt`` and ``progress_meter``, as objects).
 
     Returns:
       A `Result`; on failure its frames end at the last good frame.
@@ -110,6 +153,7 @@ def simulate(
     validate(scene, neighbors=neighbors)
     validate_time(t_end, n_frames)
     max_steps = validate_count("max_steps", max_steps)
+    users = _user_observers(observers)
     if output is not None:
         output = check_output("output", output)
     if checkpoint is not None:
@@ -144,7 +188,7 @@ def simulate(
         if checkpoint is not None and os.path.exists(checkpoint):
             carry, store = checkpoint_lib.load(checkpoint, digest, carry, sim.kept)
             targets = targets[len(store.t) - (1 if n_frames > 1 else 0):]
-        observers = [store]
+        loop_observers = [store]
         try:
             if output is not None:
                 from jaxsph.io import TrajectoryWriter
@@ -153,14 +197,18 @@ def simulate(
                                                   scene.meta.get("name", "")), sim, params)
                 for t, states, kept in zip(store.t, store.states, store.kept):
                     writer.append(t, states[0], kept[0])
-                observers.append(writer)
+                loop_observers.append(writer)
             if checkpoint is not None:
-                observers.append(checkpoint_lib.Checkpoint(checkpoint, digest, store))
+                loop_observers.append(checkpoint_lib.Checkpoint(checkpoint, digest, store))
+            for user in users:
+                for t, states in zip(store.t, store.states):
+                    user.show(t, states[0])
+            loop_observers.extend(users)
             if progress:
-                observers.append(ProgressBar(float(t_end), scene.meta.get("name", "simulate"),
+                loop_observers.append(ProgressBar(float(t_end), scene.meta.get("name", "simulate"),
                                              initial=store.t[-1] if store.t else 0.0, steps_before=int(carry.step)))
             group = Group(carry, params, *jax.device_put((np.asarray(dt, sim.dtype), np.int32(n_sub))))
-            (carry,), n_regrow = drive(sim, [group], targets, observers)
+            (carry,), n_regrow = drive(sim, [group], targets, loop_observers)
         except BaseException:
             if writer is not None:
                 writer.writer.abort()
