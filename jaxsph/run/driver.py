@@ -31,10 +31,11 @@ import time
 import jax
 import numpy as np
 
+from jaxsph.errors import ConfigError
 from jaxsph.status import FAILURE_MASK, StatusFlag
 
-__all__ = ["FrameStore", "Group", "ProgressBar", "drive", "frame_targets", "frame_times", "stack_kept",
-           "steps_per_interval"]
+__all__ = ["FrameStore", "Group", "ProgressBar", "StepPlan", "check_step_count", "drive", "frame_targets",
+           "frame_times", "plan_steps", "stack_kept", "steps_per_interval"]
 
 
 def frame_times(t_end, n_frames) -> np.ndarray:
@@ -56,6 +57,63 @@ def steps_per_interval(interval: float, dt_max):
     dt_max = np.asarray(dt_max, float)
     n = np.maximum(1, np.ceil(interval / dt_max * (1 - 1e-12))).astype(np.int32)
     return interval / n, n
+
+
+def check_step_count(steps: int, dt: float, t_end, max_steps: int) -> None:
+    """Refuse a run of more than ``max_steps`` steps, naming dt and the count."""
+    if steps > max_steps:
+        raise ConfigError(
+            f"t_end: {float(t_end):.6g} s needs {steps:,} steps of dt = {dt:.4g} s, more than max_steps = "
+            f"{max_steps:,}; pass a larger max_steps to run it (a fast particle, a stiff equation of state "
+            "or a large viscosity makes dt small)"
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class StepPlan:
+    """How each member of a run steps (arrays over the members; one for `simulate`).
+
+    The one place that decides it: a positive ``Params.dt`` is a fixed step, lowered to fill
+    each frame interval with whole steps; otherwise ``Model.time_step`` decides,
+    ``"initial"`` the same from the first carry's stability limit, ``"adaptive"`` a dt chosen
+    in the loop before every step (`run.chunk.make_chunk`).
+
+    Attributes:
+      dt: the step of a fixed-step member (for an adaptive one, its first carry's plan).
+      n_steps: the steps of one frame interval (an adaptive member's bound: max_steps).
+      adaptive: the member chooses its dt in the loop.
+    """
+
+    dt: np.ndarray
+    n_steps: np.ndarray
+    adaptive: np.ndarray
+
+    def members(self, count: int) -> StepPlan:
+        """The plan of the first ``count`` members (a sweep's batch without its padding)."""
+        return StepPlan(self.dt[:count], self.n_steps[:count], self.adaptive[:count])
+
+    def reported(self, reached, steps, low, high):
+        """``(dt, dt_min, dt_max)`` per member as a result reports them, from the time each
+        member reached, its step count and the smallest and largest step it took: a fixed
+        step's dt, an adaptive member's mean step; a member that took no step its planned dt."""
+        steps = np.asarray(steps)
+        mean = np.where(steps > 0, np.asarray(reached, float) / np.maximum(steps, 1), self.dt)
+        dt = np.where(self.adaptive, mean, self.dt)
+        return dt, np.where(steps > 0, low, dt), np.where(steps > 0, high, dt)
+
+
+def plan_steps(model, given, limits, t_end, n_frames, max_steps: int) -> StepPlan:
+    """The `StepPlan` of members whose ``Params.dt`` are ``given`` and whose first carries'
+    stability limits are ``limits`` (arrays, or scalars for one run); refuses (ConfigError) a
+    plan of more than ``max_steps`` steps for its slowest member."""
+    given = np.atleast_1d(np.asarray(given, float))
+    limits = np.atleast_1d(np.asarray(limits, float))
+    interval = float(t_end) / max(int(n_frames) - 1, 1)
+    dt, n_sub = steps_per_interval(interval, np.where(given > 0, given, limits))
+    worst = int(np.argmax(n_sub))
+    check_step_count(int(n_sub[worst]) * max(int(n_frames) - 1, 1), float(dt[worst]), t_end, max_steps)
+    adaptive = (given <= 0) & (model.time_step == "adaptive")
+    return StepPlan(dt, np.where(adaptive, max_steps, n_sub).astype(np.int32), adaptive)
 
 
 @dataclasses.dataclass

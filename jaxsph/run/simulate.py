@@ -28,7 +28,7 @@ from jaxsph.neighbors import NeighborConfig
 from jaxsph.rhs import row_blocks
 from jaxsph.results import Frames, Result, Trajectory, decode_status, dt_words
 from jaxsph.run import checkpoint as checkpoint_lib
-from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, stack_kept, steps_per_interval
+from jaxsph.run.driver import FrameStore, Group, ProgressBar, check_step_count, drive, frame_targets, plan_steps, stack_kept
 from jaxsph.run.program import make_simulation
 from jaxsph.run.timing import CompileTimer
 from jaxsph.run.validate import check_output, validate, validate_count, validate_params, validate_time
@@ -167,14 +167,8 @@ def simulate(
         sim = make_simulation(scene, neighbors)
         state, params = sim.prepare(scene.state, scene.params)
         carry = sim.init(state, params)
-        interval = float(t_end) / max(int(n_frames) - 1, 1)
-        adaptive = model.time_step == "adaptive" and not float(params.dt) > 0
-        dt_max = float(params.dt) if float(params.dt) > 0 else float(carry.limit)
-        dt, n_sub = steps_per_interval(interval, dt_max)
-        dt = float(dt)
-        check_step_count(int(n_sub) * max(int(n_frames) - 1, 1), dt, t_end, max_steps)
-        if adaptive:  # the bound on one interval's steps; dt is chosen in the loop
-            n_sub = max_steps
+        plan = plan_steps(model, float(params.dt), float(carry.limit), t_end, n_frames, max_steps)
+        dt, n_sub = float(plan.dt[0]), int(plan.n_steps[0])
 
         keep = keep_frames or checkpoint is not None
         store = FrameStore(keep_all=keep, keep=sim.kept)
@@ -217,9 +211,8 @@ def simulate(
 
     status = decode_status(carry.status, carry.fail_step, carry.t, carry.fail_particle)
     steps = int(carry.step)
-    if adaptive:
-        dt = float(carry.t) / steps if steps else dt
-    dt_min, dt_max = (float(carry.dt_min), float(carry.dt_max)) if steps else (dt, dt)
+    dt, dt_min, dt_max = (float(a[0]) for a in plan.reported(float(carry.t), steps, float(carry.dt_min),
+                                                              float(carry.dt_max)))
     host = jax.device_get([s[0] for s in store.states])
     empty = np.zeros((0,) + state.x.shape), np.zeros((0, state.n))
     rho = np.stack([s.rho for s in host]) if host else empty[1]
@@ -255,16 +248,6 @@ def simulate(
     if failure is not None and throw:
         raise failure
     return result
-
-
-def check_step_count(steps: int, dt: float, t_end, max_steps: int) -> None:
-    """Refuse a run of more than ``max_steps`` steps, naming dt and the count."""
-    if steps > max_steps:
-        raise ConfigError(
-            f"t_end: {float(t_end):.6g} s needs {steps:,} steps of dt = {dt:.4g} s, more than max_steps = "
-            f"{max_steps:,}; pass a larger max_steps to run it (a fast particle, a stiff equation of state "
-            "or a large viscosity makes dt small)"
-        )
 
 
 def rollout(

@@ -35,12 +35,11 @@ from jaxsph.errors import ConfigError
 from jaxsph.model import Params
 from jaxsph.neighbors import NeighborConfig
 from jaxsph.results import Frames, SweepResult, decode_status
-from jaxsph.run.driver import (FrameStore, Group, ProgressBar, drive, frame_targets, frame_times, stack_kept,
-                               steps_per_interval)
+from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, frame_times, plan_steps, stack_kept
 from jaxsph.run.members import Members, local_mesh
 from jaxsph.run.program import make_simulation
 from jaxsph.run.timing import CompileTimer
-from jaxsph.run.simulate import MAX_STEPS, check_step_count
+from jaxsph.run.simulate import MAX_STEPS
 from jaxsph.run.validate import validate, validate_count, validate_params, validate_time
 
 __all__ = ["member_params", "sweep"]
@@ -183,7 +182,6 @@ def sweep(
     members = Members(width, mesh)
     group = members.group
     size = group * math.ceil(size / group)
-    interval = float(t_end) / max(int(n_frames) - 1, 1)
     n_times = len(frame_times(t_end, n_frames))
 
     with CompileTimer() as timer:
@@ -203,13 +201,9 @@ def sweep(
             for g0 in range(0, size, group):
                 pg = members.shard(_take(host_batch, rows[g0:g0 + group]))
                 groups.append(Group(sim.init(state0, pg, nbrs0), pg, None, None))
-            given = np.asarray(batch.dt, float)[rows]
             limits = np.concatenate([np.asarray(g.carry.limit) for g in groups])
-            dt, n_sub = steps_per_interval(interval, np.where(given > 0, given, limits))
-            worst = int(np.argmax(n_sub))
-            check_step_count(int(n_sub[worst]) * max(int(n_frames) - 1, 1), float(dt[worst]), t_end, max_steps)
-            adaptive = (given <= 0) & (scene.model.time_step == "adaptive")
-            n_sub = np.where(adaptive, max_steps, n_sub).astype(np.int32)  # adaptive: a bound per interval
+            plan = plan_steps(scene.model, np.asarray(batch.dt, float)[rows], limits, t_end, n_frames, max_steps)
+            dt, n_sub = plan.dt, plan.n_steps
             for k, g in enumerate(groups):
                 part = slice(k * group, (k + 1) * group)
                 g.dt, g.n_steps = members.shard((dt[part].astype(sim.dtype), n_sub[part]))
@@ -245,11 +239,9 @@ def sweep(
             code, fail_step, t_fail, particle, steps, low, high = (np.concatenate(col)[:keep] for col in _zip(*final))
             statuses.extend(decode_status(*member) for member in _zip(code, fail_step, t_fail, particle))
             steps_all.append(steps)
-            reached = np.asarray(t_fail, float)
-            mean = np.where(steps > 0, reached / np.maximum(steps, 1), dt[:keep])
-            dts.append(np.where(adaptive[:keep], mean, dt[:keep]))
-            lows.append(np.where(steps > 0, low, dts[-1]))
-            highs.append(np.where(steps > 0, high, dts[-1]))
+            reported = plan.members(keep).reported(t_fail, steps, low, high)
+            for out, values in _zip((dts, lows, highs), reported):
+                out.append(values)
         rho = np.concatenate(frames_rho)
         p = sim.pressure(rho, None if frames_kept[0] is None else np.concatenate(frames_kept), host_batch)
     frames = Frames(t=frame_times(t_end, n_frames), x=np.concatenate(frames_x),
