@@ -35,9 +35,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from jaxsph import density as density_lib
-from jaxsph import eos as eos_lib
-from jaxsph import forces, surface_tension, walls
+from jaxsph import surface_tension, walls
+from jaxsph import term_forms as forms
 from jaxsph.errors import ConfigError
 from jaxsph.pairs import PairVec, Pairs, row_block
 
@@ -231,146 +230,27 @@ class Shifting:
         return None
 
 
-# ----------------------------------------------------------------------------- built-in entries
-
-
-def _summation(ctx):
-    return density_lib.density_summation(ctx.all.pairs, ctx.m, ctx.kernel, ctx.params.h, ctx.all.w)
-
-
-def _density_velocity(ctx):
-    """The velocity of the continuity rate (``Model.density_velocity``)."""
-    return ctx.v if ctx.model.density_velocity == "fluid" else ctx.v_move
-
-
-def _continuity(ctx):
-    b = ctx.block
-    return density_lib.continuity_rate(b.pairs, b.grad_w, ctx.m, _density_velocity(ctx))
-
-
-def _continuity_pairs(ctx):
-    b = ctx.block
-    return density_lib.continuity_pairs(b.pairs, b.grad_w, ctx.m, _density_velocity(ctx))
-
-
-def _continuity_divergence(ctx):
-    b = ctx.block
-    return density_lib.continuity_divergence_rate(b.pairs, b.grad_w, ctx.m, ctx.rho, _density_velocity(ctx))
-
-
-def _monaghan(ctx):
-    b = ctx.block
-    c = eos_lib.sound_speed(ctx.model.eos, ctx.rho, ctx.params)
-    return forces.monaghan_pairs(b.pairs, b.grad_w, ctx.m, ctx.rho, c, ctx.v_viscous, ctx.params)
-
-
-def _simplified(ctx):
-    b = ctx.block
-    c = eos_lib.sound_speed(ctx.model.eos, ctx.rho, ctx.params)
-    return forces.simplified_pairs(b.pairs, b.grad_w, ctx.m, ctx.rho, c, ctx.v_viscous, ctx.params)
-
-
-def _morris(ctx):
-    b = ctx.block
-    return forces.morris_pairs(b.pairs, b.f_ab, ctx.m, ctx.rho, ctx.v_viscous, ctx.params)
-
-
-def _morris_normaliser(ctx):
-    b = ctx.block
-    return forces.morris_normaliser(b.pairs, b.f_ab, ctx.m, ctx.rho, ctx.params)
-
-
-def _morris_normalised(ctx):
-    b = ctx.block
-    return forces.normalised_morris_pairs(b.pairs, b.f_ab, ctx.m, ctx.rho, ctx.v_viscous, ctx.params, ctx.prepared)
-
-
-def _laplacian(ctx):
-    return forces.laplacian_pairs(ctx.block.pairs, ctx.kernel, ctx.m, ctx.rho, ctx.v_viscous, ctx.params)
-
-
-def _colour_normal(ctx):
-    a = ctx.all
-    return forces.sum_pairs(surface_tension.colour_normal_pairs(a.pairs, a.grad_w, ctx.m, ctx.rho, ctx.kind))
-
-
-def _csf_laplacian(ctx):
-    a = ctx.all
-    lap_w = jnp.where(a.pairs.mask, ctx.kernel.laplacian(a.pairs.r, ctx.params.h), 0.0)
-    lap_c = jnp.sum(surface_tension.colour_laplacian_pairs(a.pairs, lap_w, ctx.m, ctx.rho, ctx.kind), axis=1)
-    return surface_tension.csf_acceleration(_colour_normal(ctx), lap_c, ctx.rho, ctx.kind, ctx.params)
-
-
-def _csf(ctx):
-    a = ctx.all
-    normal = _colour_normal(ctx)
-    kappa = surface_tension.curvature(a.pairs, a.grad_w, normal, ctx.m, ctx.rho, ctx.kind, ctx.params)
-    return surface_tension.csf_curvature_acceleration(kappa, normal, ctx.rho, ctx.kind, ctx.params)
-
-
-def _cohesion(ctx):
-    return surface_tension.cohesion_pairs(ctx.all.pairs, ctx.all.w, ctx.m, ctx.kind, ctx.params)
-
-
-def _transport_shift(ctx):
-    a = ctx.all
-    return forces.transport_shift(a.pairs, a.grad_w, ctx.m, ctx.rho, ctx.params)
-
-
-def _transport_drift(v_half, shift, params, dt):
-    return v_half + 0.5 * dt * shift
-
-
-def _transport_stress(ctx):
-    a = ctx.all
-    return forces.transport_stress_pairs(a.pairs, a.grad_w, ctx.m, ctx.rho, ctx.v, ctx.v_move)
-
-
-def _concentration_gradient(ctx):
-    a = ctx.all
-    return density_lib.concentration_gradient(a.pairs, a.grad_w, ctx.m, ctx.rho)
-
-
-def _fickian_drift(v_half, shift, params, dt):
-    speed = jnp.sqrt(jnp.sum(v_half * v_half, axis=-1, keepdims=True))
-    return v_half - params.shift_coefficient * 0.5 * params.h * speed * shift
-
-
-def _delta_plus_shift(ctx):
-    a = ctx.all
-    return density_lib.delta_plus_gradient(a.pairs, a.grad_w, a.w, ctx.m, ctx.rho, ctx.kernel, ctx.params.h)
-
-
-def _delta_plus_drift(v_half, shift, params, dt):
-    # δr = −CFL·Ma·(2h_s)² ∇C̃ with CFL·Ma = U dt/h_s and h_s = h/2: δr/dt = −2 U h ∇C̃,
-    # U = Params.u_ref, or the largest particle speed of the step where u_ref = 0.
-    speed_sq = jnp.max(jnp.sum(v_half * v_half, axis=-1))
-    largest = jnp.sqrt(jnp.maximum(speed_sq, jnp.finfo(v_half.dtype).tiny))  # finite gradient at rest
-    speed = jnp.where(params.u_ref > 0, params.u_ref, largest)
-    return v_half - 2.0 * params.h * speed * shift
-
-
 DENSITY = Registry("DENSITY", {
-    "summation": DensityMethod(summation=_summation, needs_w=True, row_local=True),
-    "continuity": DensityMethod(rate=_continuity, rate_pairs=_continuity_pairs, row_block=True, row_local=True),
-    "continuity_divergence": DensityMethod(rate=_continuity_divergence, row_block=True, row_local=True),
+    "summation": DensityMethod(summation=forms.summation, needs_w=True, row_local=True),
+    "continuity": DensityMethod(rate=forms.continuity, rate_pairs=forms.continuity_pairs, row_block=True, row_local=True),
+    "continuity_divergence": DensityMethod(rate=forms.continuity_divergence, row_block=True, row_local=True),
 })
 
 VISCOSITY = Registry("VISCOSITY", {
     "none": None,
-    "monaghan": Viscosity(_monaghan, row_block=True, row_local=True),
-    "simplified": Viscosity(_simplified, row_block=True, row_local=True),
-    "laplacian": Viscosity(_laplacian, physical=True, row_block=True, row_local=True),
-    "morris": Viscosity(_morris, physical=True, row_block=True, row_local=True),
-    "morris_normalised": Viscosity(_morris_normalised, physical=True, prepare=_morris_normaliser, row_block=True,
+    "monaghan": Viscosity(forms.monaghan, row_block=True, row_local=True),
+    "simplified": Viscosity(forms.simplified, row_block=True, row_local=True),
+    "laplacian": Viscosity(forms.laplacian, physical=True, row_block=True, row_local=True),
+    "morris": Viscosity(forms.morris, physical=True, row_block=True, row_local=True),
+    "morris_normalised": Viscosity(forms.morris_normalised, physical=True, prepare=forms.morris_normaliser, row_block=True,
                                    row_local=True),
 })
 
 SURFACE_TENSION = Registry("SURFACE_TENSION", {
     "none": None,
-    "csf": SurfaceTension(acceleration=_csf, limit=surface_tension.capillary_dt),
-    "csf_laplacian": SurfaceTension(acceleration=_csf_laplacian, limit=surface_tension.capillary_dt),
-    "cohesion": SurfaceTension(pairs=_cohesion, needs_w=True),
+    "csf": SurfaceTension(acceleration=forms.csf, limit=surface_tension.capillary_dt),
+    "csf_laplacian": SurfaceTension(acceleration=forms.csf_laplacian, limit=surface_tension.capillary_dt),
+    "cohesion": SurfaceTension(pairs=forms.cohesion, needs_w=True),
 })
 
 WALLS = Registry("WALLS", {
@@ -382,9 +262,9 @@ WALLS = Registry("WALLS", {
 # Keyed by ``Model.shifting``: "transport_velocity" (``Model.transport_velocity``), or the
 # form named by ``Model.particle_shifting`` (True is "fickian").
 SHIFTING = Registry("SHIFTING", {
-    "transport_velocity": Shifting(_transport_shift, _transport_drift, stress_pairs=_transport_stress),
-    "fickian": Shifting(_concentration_gradient, _fickian_drift, row_local=True),
-    "delta_plus": Shifting(_delta_plus_shift, _delta_plus_drift, needs_w=True, row_local=True),
+    "transport_velocity": Shifting(forms.transport_shift, forms.transport_drift, stress_pairs=forms.transport_stress),
+    "fickian": Shifting(forms.concentration_gradient, forms.fickian_drift, row_local=True),
+    "delta_plus": Shifting(forms.delta_plus_shift, forms.delta_plus_drift, needs_w=True, row_local=True),
 })
 
 

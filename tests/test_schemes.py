@@ -94,3 +94,17 @@ def test_sweep_members_report_their_own_kept_pressure(kept_scene):
     for b, alpha in enumerate([0.05, 0.2]):
         solo = js.simulate(scene.replace(params=scene.params.replace(alpha=alpha)), t_end=0.02, n_frames=2)
         np.testing.assert_allclose(sw.frames.p[b], solo.frames.p, rtol=1e-10, atol=1e-10)
+
+
+def test_a_scheme_registered_again_under_its_name_builds_a_new_program(kept_scene):
+    """The compiled programs are keyed by the scheme entry, not only by the Model's name for it."""
+    _, scene = kept_scene
+    first = js.simulate(scene, t_end=0.02, n_frames=2)
+    tripled = dataclasses.replace(KEPT, pressure=lambda model, rho, kept, params: 3.0 * kept)
+    try:
+        schemes.register("kept", tripled, replace=True)
+        again = js.simulate(scene, t_end=0.02, n_frames=2)
+    finally:
+        schemes.register("kept", KEPT, replace=True)
+    np.testing.assert_allclose(again.frames.p, 1.5 * first.frames.p, rtol=1e-12)
+    np.testing.assert_array_equal(again.frames.x, first.frames.x)

@@ -19,9 +19,10 @@
 ``mesh``: its chunk and `init` take carries and `Params` with a leading member axis.
 
 Caches (bounded, all here or with the object they serve):
-- compiled chunk loops, keyed by the Model, its registry entries, the
+- compiled chunk loops, keyed by the Model, its registry entries and scheme entry, the
   space, the row blocks and the member grouping: `_programs`, 32 entries;
-- compiled frame-pressure calls of a scheme: `_pressure_program`, 16 entries;
+- compiled frame-pressure calls of a scheme, keyed by the Model and the scheme entry:
+  `_pressure_program`, 16 entries;
 - compiled rebuilds of a sweep's lists after an overflow, keyed by the space:
   `overflow._rebuild_program`, 16;
 - spaces and neighbour functions: `neighbors.make_space`, `neighbors.make_neighbor_fn`, 64
@@ -56,13 +57,13 @@ __all__ = ["Simulation", "make_simulation"]
 
 
 @functools.lru_cache(maxsize=32)
-def _programs(model, terms, sp, rows, members, threshold_sq):
+def _programs(model, terms, scheme, sp, rows, members, threshold_sq):
     """The compiled chunk loop of one run (``members`` None) or of one group of members.
 
-    ``terms`` (the Model's registry entries) is part of the key, so that re-registering an
-    option under the same name builds a new program.
+    ``terms`` and ``scheme`` (the Model's registry entries) are part of the key, so that
+    re-registering an option or a scheme under the same name builds a new program.
     """
-    del terms  # a key only: make_step reads the registry again
+    del terms, scheme  # keys only: make_step reads the registries again
     adaptive_dt = model.time_step == "adaptive"
     if members is None:
         return jit(make_chunk(make_step(model, sp, rows=rows), adaptive_dt=adaptive_dt))
@@ -103,8 +104,7 @@ def _programs(model, terms, sp, rows, members, threshold_sq):
 
 
 @functools.lru_cache(maxsize=16)
-def _pressure_program(model, batched):
-    scheme = resolve(model)
+def _pressure_program(model, scheme, batched):
 
     def fn(rho, kept, params):
         return scheme.pressure(model, rho, kept, params)
@@ -137,7 +137,8 @@ class Simulation:
     def chunk(self):
         """The compiled chunk loop (`make_chunk`) of this scene, from the `_programs` cache."""
         threshold_sq = (0.5 * self.neighbors.skin * self.h) ** 2 if self.members else None
-        return _programs(self.model, model_terms(self.model), self.space, self.rows, self.members, threshold_sq)
+        return _programs(self.model, model_terms(self.model), self.scheme, self.space, self.rows, self.members,
+                         threshold_sq)
 
     @property
     def step(self):
@@ -228,7 +229,7 @@ class Simulation:
         # would compile a small program per shape).
         params = jax.tree_util.tree_map(lambda a: a if isinstance(a, jax.Array) else np.asarray(a), params)
         rho = rho if isinstance(rho, jax.Array) else np.asarray(rho)
-        return np.asarray(_pressure_program(self.model, batched)(rho, kept, params))
+        return np.asarray(_pressure_program(self.model, self.scheme, batched)(rho, kept, params))
 
 
 def make_simulation(scene, neighbors: NeighborConfig | None = None, *, members: Members | None = None) -> Simulation:
