@@ -15,6 +15,10 @@ the model names (`jaxsph.terms`); terms the model leaves out are not traced at a
     p_a     = EOS(ρ_a) (the scheme's, `make_rhs`'s ``equation``);  [walls: ρ_w, p_w, ghost velocity from the fluid (`jaxsph.walls`)]
               [the viscosity's per-particle values, `terms.Viscosity.prepare`]
 
+Each term is traced under a `jax.named_scope` of its family and option (``viscosity_morris``,
+``density_continuity``, ``pressure``, ...), so that a profile or the compiled program's
+metadata reads by term.
+
 Under the continuity forms the density rate and the forces share one pass over the pairs:
 with ``rho_dt`` > 0 the density is first advanced by rho_dt with the rate at (x, v) and the
 pressure is taken from the advanced density (the drift of the leapfrog step); with
@@ -208,7 +212,8 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
             return ctx.replace(block=data, all=everyone if tile is None else data)
 
         if terms.density.summation is not None:
-            rho = over_rows(lambda d: terms.density.summation(on(d)), every_row)
+            with jax.named_scope(f"density_{model.density}"):
+                rho = over_rows(lambda d: terms.density.summation(on(d)), every_row)
             drho = jnp.zeros_like(rho)
         else:
             def rate(d):
@@ -224,7 +229,8 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
                 diffusion = density_lib.density_diffusion_pairs(d.pairs, d.f_ab, m, rho, kind, params, c0, g)
                 return jnp.sum(terms.density.rate_pairs(on(d)) + diffusion, axis=1)
 
-            drho = place(over_rows(rate, force_rows), force_rows, jnp.zeros_like(rho))
+            with jax.named_scope(f"density_{model.density}"):
+                drho = place(over_rows(rate, force_rows), force_rows, jnp.zeros_like(rho))
             drho = jnp.where(fluid, drho, 0.0)
             rho = rho + rho_dt * drho
 
@@ -232,12 +238,14 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
         v_visc = v
         if terms.walls is not None:
             span = wall_rows or every_row
-            wv = over_rows(lambda d: wall_rows_values(model, d.pairs, d.w, kind, rho, p, v, params,
-                                                      terms.walls.ghost_velocity, equation), span)
+            with jax.named_scope(f"walls_{model.walls}"):
+                wv = over_rows(lambda d: wall_rows_values(model, d.pairs, d.w, kind, rho, p, v, params,
+                                                          terms.walls.ghost_velocity, equation), span)
             rho, p, v_visc = place(wv.rho, span, rho), place(wv.p, span, p), place(wv.v_viscous, span, v)
         ctx = ctx.replace(rho=rho, p=p, v_viscous=v_visc)
         if terms.viscosity is not None and terms.viscosity.prepare is not None:
-            ctx = ctx.replace(prepared=over_rows(lambda d: terms.viscosity.prepare(on(d)), every_row))
+            with jax.named_scope(f"viscosity_{model.viscosity}"):
+                ctx = ctx.replace(prepared=over_rows(lambda d: terms.viscosity.prepare(on(d)), every_row))
         tension = terms.surface_tension
         shifting = terms.shifting
 
@@ -249,15 +257,20 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
                 push_only = gather(kind == WALL, d.pairs.idx)
             pair_terms = None
             if equation is not None:
-                pair_terms = forces.pressure_pairs(d.pairs, d.grad_w, m, rho, p, push_only)
+                with jax.named_scope("pressure"):
+                    pair_terms = forces.pressure_pairs(d.pairs, d.grad_w, m, rho, p, push_only)
             if terms.viscosity is not None:
-                pair_terms = _added(pair_terms, terms.viscosity.pairs(c))
+                with jax.named_scope(f"viscosity_{model.viscosity}"):
+                    pair_terms = _added(pair_terms, terms.viscosity.pairs(c))
             if terms.artificial_viscosity is not None:
-                pair_terms = _added(pair_terms, terms.artificial_viscosity.pairs(c))
+                with jax.named_scope(f"artificial_viscosity_{model.artificial_viscosity}"):
+                    pair_terms = _added(pair_terms, terms.artificial_viscosity.pairs(c))
             if tension is not None and tension.pairs is not None:
-                pair_terms = _added(pair_terms, tension.pairs(c))
+                with jax.named_scope(f"surface_tension_{model.surface_tension}"):
+                    pair_terms = _added(pair_terms, tension.pairs(c))
             if shifting is not None and shifting.stress_pairs is not None and v_transport is not None:
-                pair_terms = _added(pair_terms, shifting.stress_pairs(c))
+                with jax.named_scope(f"shifting_{model.shifting}"):
+                    pair_terms = _added(pair_terms, shifting.stress_pairs(c))
             if pair_terms is None:
                 return jnp.zeros((d.f_ab.shape[0], model.dim), x.dtype)
             return forces.sum_pairs(pair_terms)
@@ -267,11 +280,13 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
         if model.gravity:
             acc = acc + forces.gravity_acceleration(n, params, x.dtype)
         if tension is not None and tension.acceleration is not None:
-            acc = acc + tension.acceleration(ctx)
+            with jax.named_scope(f"surface_tension_{model.surface_tension}"):
+                acc = acc + tension.acceleration(ctx)
 
         shift = None
         if shifting is not None:
-            shift = jnp.where(fluid[:, None], over_rows(lambda d: shifting.shift(on(d)), every_row), 0.0)
+            with jax.named_scope(f"shifting_{model.shifting}"):
+                shift = jnp.where(fluid[:, None], over_rows(lambda d: shifting.shift(on(d)), every_row), 0.0)
 
         acc = jnp.where(fluid[:, None], acc, 0.0)
         return Derivatives(acc=acc, drho=drho, rho=rho, p=p, shift=shift)

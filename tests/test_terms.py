@@ -2,6 +2,7 @@
 `simulate` (the contract of `jaxsph.terms`), the Model's options are the registries' keys,
 and a registry refuses a silent overwrite."""
 
+import jax
 import numpy as np
 import pytest
 
@@ -108,3 +109,18 @@ def test_the_density_rate_summed_once_with_the_diffusion_equals_the_two_sums(mon
     scale = np.max(np.abs(rates[1][fluid]))
     assert scale > 0 and np.all(rates[1][~fluid] == 0) and np.all(rates[0][~fluid] == 0)
     np.testing.assert_allclose(rates[0], rates[1], rtol=0, atol=1e-12 * scale)
+
+
+def test_each_term_is_traced_under_a_named_scope_of_its_family_and_option():
+    """A profile reads by term: the compiled right-hand side's metadata names each term the
+    model has, and none it leaves out."""
+    scene = js.scenes.dam_break(dx=1 / 8)
+    sim = js.make_simulation(scene)
+    state, params = sim.prepare(scene.state, scene.params)
+    nbrs = sim.allocate(state.x)
+    text = jax.jit(sim.rhs).lower(state.x, state.v, state.rho, state.m, state.kind, nbrs.idx,
+                                  params).as_text(debug_info=True)
+    for scope in ("density_continuity", "walls_no_slip", "pressure", "artificial_viscosity_monaghan"):
+        assert scope in text, scope
+    for absent in ("viscosity_none", "surface_tension_", "shifting_"):
+        assert absent not in text, absent
