@@ -36,6 +36,7 @@ import numpy as np
 
 from jaxsph import density as density_lib
 from jaxsph import forces
+from jaxsph.errors import ConfigError
 from jaxsph.kernels import get_kernel
 from jaxsph.kinds import FLUID, WALL, kind_block
 from jaxsph.pairs import gather, pair_geometry
@@ -156,6 +157,9 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
     Long lists of row-local models are evaluated in tiles (`tile_rows`). The values are those
     of the full evaluation.
     """
+    if equation is None and model.density_diffusion:
+        raise ConfigError("Model.density_diffusion: δ-SPH takes its sound speed from the equation of state, "
+                          "and this right-hand side has none (equation=None); use density_diffusion=False")
     kernel = get_kernel(model.kernel, model.dim)
     terms = model_terms(model)
     wall_rows = rows.wall if rows is not None else None

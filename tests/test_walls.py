@@ -640,3 +640,29 @@ def test_scene_model_errors():
         js.Model(density_diffusion=True)
     with pytest.raises(js.ConfigError, match="ghia_centerlines: no table for Re = 50"):
         js.scenes.ghia_centerlines(50)
+
+
+def test_the_right_hand_side_without_pressure_is_gravity_on_a_resting_tank():
+    """``make_rhs(..., equation=None)``, the right-hand side of a scheme that solves for the
+    pressure itself: no pressure, no pressure gradient, the walls keep their own ρ and give
+    only their ghost velocity; on water at rest the fluid's acceleration is gravity alone,
+    and the density rate is the full right-hand side's. δ-SPH, which needs the EOS's sound
+    speed, is refused."""
+    scene = js.scenes.hydrostatic_tank(nx=8, dtype=np.float64)
+    with pytest.raises(js.ConfigError, match=r"Model.density_diffusion: δ-SPH takes its sound speed from the "
+                                             r"equation of state, and this right-hand side has none"):
+        js.rhs.make_rhs(scene.model, js.make_simulation(scene).space, equation=None)
+    scene = scene.replace(model=scene.model.replace(density_diffusion=False))
+    sim = js.make_simulation(scene)
+    state, params = sim.prepare(scene.state, scene.params)
+    idx = sim.allocate(state.x).idx
+    args = (state.x, state.v, state.rho, state.m, state.kind, idx, params)
+    bare = js.rhs.make_rhs(sim.model, sim.space, sim.rows, equation=None)(*args)
+    full = sim.rhs(*args)
+    fluid = np.asarray(state.kind) == js.FLUID
+    np.testing.assert_array_equal(np.asarray(bare.p), 0.0)
+    np.testing.assert_allclose(np.asarray(bare.acc)[fluid], np.broadcast_to(params.gravity, (fluid.sum(), 2)),
+                               rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(bare.rho)[~fluid], np.asarray(state.rho)[~fluid])
+    np.testing.assert_allclose(bare.drho, full.drho, rtol=1e-12, atol=1e-9)
+    assert np.abs(np.asarray(full.acc)[fluid] - np.asarray(params.gravity)).max() > 1.0  # the pressure is in the full one

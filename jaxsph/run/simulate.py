@@ -28,7 +28,7 @@ from jaxsph.neighbors import NeighborConfig
 from jaxsph.rhs import row_blocks
 from jaxsph.results import Frames, Result, Trajectory, decode_status, dt_words
 from jaxsph.run import checkpoint as checkpoint_lib
-from jaxsph.run.driver import FrameStore, Group, ProgressBar, check_step_count, drive, frame_targets, plan_steps, stack_kept
+from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, plan_steps, stack_kept
 from jaxsph.run.program import make_simulation
 from jaxsph.run.timing import CompileTimer
 from jaxsph.run.validate import check_output, validate, validate_count, validate_params, validate_time
@@ -38,7 +38,7 @@ check_scene = validate  # rollout's keyword `validate` shadows the function insi
 # The step count above which `simulate` and `sweep` refuse a run unless asked for more.
 MAX_STEPS = 1_000_000
 
-__all__ = ["MAX_STEPS", "check_step_count", "rollout", "simulate"]
+__all__ = ["MAX_STEPS", "rollout", "simulate"]
 
 
 class _User:
@@ -47,7 +47,8 @@ class _User:
 
     def __init__(self, observer):
         self.observer = observer
-        self._frame = observer.frame if hasattr(observer, "frame") else observer
+        frame = getattr(observer, "frame", None)
+        self._frame = frame if callable(frame) else observer
 
     def show(self, t, state):
         self._frame(float(t), state)
@@ -66,7 +67,7 @@ def _user_observers(observers) -> list:
     callable nor has a ``frame`` method."""
     if observers is None:
         return []
-    if callable(observers) or hasattr(observers, "frame") or isinstance(observers, (str, bytes)):
+    if callable(observers) or callable(getattr(observers, "frame", None)) or isinstance(observers, (str, bytes)):
         raise ConfigError(f"observers: must be a list of observers, got {observers!r}")
     users = []
     for i, observer in enumerate(observers):
