@@ -13,14 +13,20 @@ scene's initial pressure), until the mean complementarity residual is below its 
 step are reused by every iteration.
 
     python experiments/dfsph_tank.py            # about a minute on 2 CPU cores
+    python experiments/dfsph_tank.py --density continuity --wall-increment linear --tolerance 1e-7
 
 Prints, for H/20 and H/40: the pressure solved to a 1e-7 mean density error on the resting
 lattice against ρ g (H − y) (L2), the mean acceleration it leaves, and the largest speed over
-40 steps of 0.005 s (H/20) and 0.0035 s (H/40).
+40 steps of 0.005 s (H/20) and 0.0035 s (H/40) with the pressure's L2 at the last. Options:
+``--density continuity`` corrects the density carried from the last step's prediction in
+place of the summation density; ``--wall-increment linear`` gives every wall particle the
+hydrostatic increment, not only those below the fluid particle; ``--tolerance`` sets the
+40-step runs' density tolerance.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import sys
 
@@ -48,6 +54,14 @@ DENSITY_TOLERANCE_DEFAULT = DENSITY_TOLERANCE
 
 WALL_MIRROR = 2.0
 """β: a wall particle's pressure term is β k_i (p_b = p_i in the symmetric gradient: 2)."""
+
+DENSITY = "summation"
+"""The fluid density the solve corrects: "summation" (SPlisHSPlasH's, ρ_i = Σ_j m_j W_ij at
+x_n) or "continuity" (carried from the last step's predicted ρ_i + dt Dρ_i/Dt, ρ0 at t = 0)."""
+
+WALL_INCREMENT = "below"
+"""The wall's hydrostatic increment ρ_i g·(x_b − x_i): "below" only for wall particles below
+the fluid particle (max(·, 0)), or "linear" for every wall particle (negative above it)."""
 
 
 def lattice_mass(kernel: str, dim: int, dx: float, h: float, rho0: float) -> float:
@@ -156,7 +170,8 @@ class _Pairs:
         """The walls' hydrostatic pressure term, −Σ_b m_b max(g·(x_b − x_i), 0)/ρ_i ∇_i W_ib ``[n, d]``:
         a wall particle's pressure is the fluid particle's plus ρ_i g·(x_b − x_i) (Adami et
         al. 2012), and that part does not depend on the solve's k."""
-        coef = jnp.maximum(-self.pairs.dx.dot(g), 0.0) / rho[:, None]
+        rise = -self.pairs.dx.dot(g)
+        coef = (rise if WALL_INCREMENT == "linear" else jnp.maximum(rise, 0.0)) / rho[:, None]
         dv = (self.grad_w * (-(self.m_b * self.wall_b) * coef)).sum()
         return jnp.where(self.fluid[:, None], dv, 0.0)
 
@@ -230,6 +245,8 @@ def _make_advance(model, sp, rows, update):
         w_ab = jnp.where(pairs.mask, kernel.w(pairs.r, h), 0.0)
         m_a = s.m
         rho = m_a * kernel.w(jnp.zeros_like(m_a), h) + jnp.sum(w_ab * gather(s.m, pairs.idx), axis=1)
+        if DENSITY == "continuity":
+            rho = jnp.where(dt > 0, s.rho, rho0)
         rho = jnp.where(s.kind == FLUID, rho, s.rho)
         pd = _Pairs(pairs, pairs.dx * f_ab, s.m, s.kind, dtype)
         safe_dt = jnp.where(dt > 0, dt, 1.0)
@@ -298,26 +315,38 @@ def _tank(nx, tolerance, max_iterations):
     return scene, step, step(carry, params, jnp.zeros((), jnp.float32)), params
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    global DENSITY, WALL_INCREMENT
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--density", choices=("summation", "continuity"), default="summation")
+    parser.add_argument("--wall-increment", choices=("below", "linear"), default="below")
+    parser.add_argument("--tolerance", type=float, default=DENSITY_TOLERANCE_DEFAULT,
+                        help="the density solve's tolerance in the 40-step runs (default 1e-4)")
+    args = parser.parse_args(argv)
+    DENSITY, WALL_INCREMENT = args.density, args.wall_increment
     js.schemes.register("dfsph_experiment", DFSPH, replace=True)
+    print(f"density {DENSITY}, wall increment {WALL_INCREMENT}, 40-step tolerance {args.tolerance:g}")
     for nx, dt in ((20, 0.005), (40, 0.0035)):
         scene, step, carry, params = _tank(nx, 1e-7, 5000)
         solved = step(carry, params, jnp.float32(0.002))
         fluid = np.asarray(scene.state.kind) == FLUID
         y = np.asarray(scene.state.x)[fluid, 1]
-        p = np.asarray(solved.scheme.p)[fluid]
         exact = scene.meta["exact_pressure"](y)
+
+        def l2(c):
+            p = np.asarray(c.scheme.p)[fluid]
+            return np.sqrt(np.mean((p - exact) ** 2) / np.mean(exact ** 2))
+
         acc = np.linalg.norm(np.asarray(solved.state.v)[fluid] / 0.002, axis=1)
-        l2 = np.sqrt(np.mean((p - exact) ** 2) / np.mean(exact ** 2))
         print(f"H/{nx}: solved at rest in {int(solved.scheme.density_iterations)} iterations, "
-              f"p L2 against rho g (H - y) {l2:.4f}, mean |a| {acc.mean():.3f} m/s^2, largest {acc.max():.3f}")
-        scene, step, carry, params = _tank(nx, DENSITY_TOLERANCE_DEFAULT, 1000)
+              f"p L2 against rho g (H - y) {l2(solved):.4f}, mean |a| {acc.mean():.3f} m/s^2, largest {acc.max():.3f}")
+        scene, step, carry, params = _tank(nx, args.tolerance, 5000 if args.tolerance < 1e-5 else 1000)
         speeds = []
         for _ in range(40):
             carry = step(carry, params, jnp.float32(dt))
             speeds.append(float(np.abs(np.asarray(carry.state.v)[fluid]).max()))
         print(f"H/{nx}: largest speed after 10, 20, 30, 40 steps of {dt} s: "
-              + ", ".join(f"{speeds[k]:.3f}" for k in (9, 19, 29, 39)) + " m/s")
+              + ", ".join(f"{speeds[k]:.3f}" for k in (9, 19, 29, 39)) + f" m/s; p L2 at step 40 {l2(carry):.4f}")
     return 0
 
 
