@@ -108,7 +108,10 @@ CONVERGENT = ("taylor_green", "poiseuille")
 
 
 def _run(scene, t_end, n_frames):
-    """Simulate twice: the first call traces and compiles, the second is the warm run timed."""
+    """Simulate twice: the first call traces and compiles, the second is the warm run timed.
+    A fluid particle that leaves the domain fails the run (``max_retired = 0``): an accuracy
+    measured on a fluid that lost particles is no result."""
+    scene = scene.replace(params=scene.params.replace(max_retired=0.0))
     cold = js.simulate(scene, t_end=t_end, n_frames=n_frames, throw=False)
     warm = js.simulate(scene, t_end=t_end, n_frames=n_frames, throw=False)
     return warm, cold.wall_time - warm.wall_time

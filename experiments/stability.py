@@ -12,7 +12,8 @@ spline, and the ideal-gas law on a free surface.
    every member runs until it finishes or fails. Each cell is coloured by its outcome:
    stable; density error above 1 % (max |ρ/ρ0 − 1| of the fluid over the frames); blew up
    (non-finite values or the density outside [0.1, 10] ρ0) at step n; escape (a fluid
-   particle left the domain: through a wall, or thrown off the surface). Cells of failed
+   particle left the domain: through a wall, or thrown off the surface; ``Params.max_retired
+   = 0`` makes the first one end the run). Cells of failed
    runs give the step n of the failure, cells of finished runs their density error. The viscous
    (C_ν h²/ν) and body-force (C_f sqrt(h/g)) limits are drawn as lines in the same units.
 2. Pairing: a periodic box at rest (positions jittered by 5 % of dx, background pressure
@@ -65,8 +66,10 @@ def _map_scene(name, density, eos, n):
                       artificial_viscosity="monaghan", walls="no_slip", wall_suction=False, gravity=True,
                       density_diffusion=True)
     base = js.scenes.dam_break(dx=1.0 / n, model=linear)
+    # A fluid particle that leaves the tank (through a wall, or off the surface) ends the run
+    # here (max_retired = 0): a leak is one of the ways a method fails.
     scene = base.replace(model=model, params=base.params.replace(
-        stiffness=eos_lib.stiffness_for_sound_speed(eos, base.meta["c0"], float(base.params.rho0))))
+        stiffness=eos_lib.stiffness_for_sound_speed(eos, base.meta["c0"], float(base.params.rho0)), max_retired=0.0))
     return scene, math.sqrt(2 * G * base.meta["column_height"]), 0.0
 
 

@@ -232,8 +232,10 @@ def _run(args):
         print(f"{args.scene}: {failure}", file=sys.stderr)
     t_last = res.frames.t[-1] if len(res.frames.t) else 0.0
     steps = f"{res.steps} steps of dt = {dt_words(res.dt, res.dt_min, res.dt_max)}"
+    retired = int(res.retired[-1]) if res.retired is not None and len(res.retired) else 0
+    left = f" ({retired} retired: they left the domain)" if retired else ""
     print(f"{args.scene}: {res.status.message}; {steps} to t = {t_last:.4g} s, "
-          f"{scene.state.n} particles, {wall:.1f} s wall ({res.compile_time:.1f} s compiling); files in {out}")
+          f"{scene.state.n} particles{left}, {wall:.1f} s wall ({res.compile_time:.1f} s compiling); files in {out}")
     return 0 if res.status.ok else 1
 
 

@@ -1,8 +1,9 @@
 """The loop carry and the status-checked step of a scheme.
 
 A step advances the state with the `Scheme` the Model names (`jaxsph.schemes`: leapfrog or
-symplectic-Euler WCSPH), checks the new state and, on the first failure, keeps the old
-one (see `status`). The scheme owns its part of the carry (`Carry.scheme`) and its dt limit.
+symplectic-Euler WCSPH), retires the fluid particles that left a non-periodic domain
+(`retire`), checks the new state and, on the first failure, keeps the old one (see
+`status`). The scheme owns its part of the carry (`Carry.scheme`) and its dt limit.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from jaxsph.neighbors import to_box
 from jaxsph.schemes import resolve
 from jaxsph.status import FAILURE_MASK, StatusFlag
 
-__all__ = ["Carry", "blank_carry", "first_carry", "make_step", "update_neighbors"]
+__all__ = ["Carry", "blank_carry", "first_carry", "make_step", "retire", "update_neighbors"]
 
 
 @jax.tree_util.register_dataclass
@@ -27,9 +28,9 @@ class Carry:
     """Loop carry: the state, the scheme's own state (`jaxsph.schemes`: WCSPH's cached
     derivatives), neighbour list, clock, status, the
     stability limit of the state (the scheme's ``limit``, found by the step's status check;
-    ``inf`` in a blank carry), and the smallest and largest time step taken (``inf`` and 0
+    ``inf`` in a blank carry), the smallest and largest time step taken (``inf`` and 0
     before the first; kept by the run's chunk loop, `run.chunk.make_chunk`, not by the
-    step)."""
+    step), and the number of fluid particles retired so far (`retire`)."""
 
     state: object
     scheme: object
@@ -42,6 +43,7 @@ class Carry:
     limit: jax.Array
     dt_min: jax.Array
     dt_max: jax.Array
+    retired: jax.Array
 
 
 def update_neighbors(sp):
@@ -62,7 +64,7 @@ def blank_carry(model, state, nbrs) -> Carry:
         state=state, scheme=resolve(model).blank(model, state), nbrs=nbrs, t=full(()),
         step=full((), of=np.int32), status=full((), of=np.int32),
         fail_step=full((), -1, np.int32), fail_particle=full((), -1, np.int32),
-        limit=full((), np.inf), dt_min=full((), np.inf), dt_max=full(()),
+        limit=full((), np.inf), dt_min=full((), np.inf), dt_max=full(()), retired=full((), of=np.int32),
     )
 
 
@@ -83,9 +85,33 @@ def _or_and_first(a, b):
     return a[0] | b[0], jnp.minimum(a[1], b[1])
 
 
-def _check(model, scheme, sp, state, own, nbrs, params, dt):
+def retire(sp, state, params):
+    """Retire the fluid particles outside the domain's non-periodic bounds: each becomes
+    `PAD` (no mass, velocity 0, density ρ0; only fluid particles move, so it stays where it
+    crossed), so that no sum, no dt rule and no check sees it again. Returns the new state, the mask of the particles
+    retired ``[n]`` and their count. Scenes that are periodic on every axis return the state
+    as it is (and a count of 0)."""
+    fluid = state.kind == FLUID
+    domain = sp.domain
+    if all(domain.periodic):
+        return state, jnp.zeros_like(fluid), jnp.zeros((), jnp.int32)
+    lower = jnp.asarray(domain.lower, state.x.dtype)[None, :]
+    upper = jnp.asarray(domain.upper, state.x.dtype)[None, :]
+    outside = ((state.x < lower) | (state.x > upper)) & ~jnp.asarray(domain.periodic)[None, :]
+    gone = fluid & jnp.any(outside, axis=-1)
+    state = state.replace(
+        kind=jnp.where(gone, PAD, state.kind).astype(state.kind.dtype),
+        m=jnp.where(gone, 0.0, state.m).astype(state.m.dtype),
+        v=jnp.where(gone[:, None], 0.0, state.v).astype(state.v.dtype),
+        rho=jnp.where(gone, params.rho0, state.rho).astype(state.rho.dtype),
+    )
+    return state, gone, jnp.sum(gone, dtype=jnp.int32)
+
+
+def _check(model, scheme, state, own, nbrs, params, dt, escaped):
     """Status bits of a new state, the first particle to blame (-1 if none) and the state's
-    stability limit."""
+    stability limit; ``escaped`` ``[n]`` marks the particles whose retirement passed
+    ``Params.max_retired`` (`StatusFlag.ESCAPE`)."""
     fluid = state.kind == FLUID
     real = state.kind != PAD
     finite = (
@@ -96,14 +122,7 @@ def _check(model, scheme, sp, state, own, nbrs, params, dt):
     bad_finite = real & ~finite
     rho_ratio = state.rho / params.rho0
     bad_density = fluid & ((rho_ratio < params.rho_min_ratio) | (rho_ratio > params.rho_max_ratio))
-    domain = sp.domain
-    if all(domain.periodic):
-        bad_escape = jnp.zeros_like(fluid)
-    else:
-        lower = jnp.asarray(domain.lower, state.x.dtype)[None, :]
-        upper = jnp.asarray(domain.upper, state.x.dtype)[None, :]
-        outside = ((state.x < lower) | (state.x > upper)) & ~jnp.asarray(domain.periodic)[None, :]
-        bad_escape = fluid & jnp.any(outside, axis=-1)
+    bad_escape = escaped
     limit = scheme.limit(model, params, state, own)
     too_big = dt > params.dt_tolerance * limit
 
@@ -138,11 +157,18 @@ def make_step(model, sp, neighbor_update=None, rows=None):
         """One step; with ``active`` False the carry is returned unchanged (batched loops run
         every member for the longest member's step count and hold the finished ones)."""
         state, own, nbrs = advance(carry.scheme, carry.state, carry.nbrs, params, dt)
-        bits, particle, limit = _check(model, scheme, sp, state, own, nbrs, params, dt)
+        state, gone, count = retire(sp, state, params)
+        retired = carry.retired + count
+        # The fraction of the fluid retired so far; past Params.max_retired the run stops,
+        # blaming the particles retired in this step.
+        fluid_left = jnp.sum(state.kind == FLUID, dtype=jnp.int32)
+        fraction = retired.astype(state.x.dtype) / jnp.maximum(retired + fluid_left, 1).astype(state.x.dtype)
+        escaped = gone & (fraction > params.max_retired)
+        bits, particle, limit = _check(model, scheme, state, own, nbrs, params, dt, escaped)
         bits = jnp.where(active, bits, 0)
         proposed = dataclasses.replace(
             carry, state=state, scheme=own, nbrs=nbrs,
-            t=carry.t + dt, step=carry.step + 1, limit=limit.astype(carry.limit.dtype),
+            t=carry.t + dt, step=carry.step + 1, limit=limit.astype(carry.limit.dtype), retired=retired,
         )
         frozen = (carry.status != 0) | ~jnp.asarray(active)
         stop = frozen | (bits != 0)

@@ -204,9 +204,13 @@ class TrajectoryWriter:
         self._n = len(np.asarray(kind))
         self._count = 0
 
-    def append(self, t, x, v, rho, p):
-        """Add one frame (NumPy or device arrays)."""
+    def append(self, t, x, v, rho, p, kind=None, retired=None):
+        """Add one frame (NumPy or device arrays); ``kind``: the frame's particle kinds ``[n]``
+        (dataset ``frame_kind``, default the file's ``kind``), ``retired``: the fluid
+        particles retired by then (dataset ``retired``, default 0)."""
         x, v, rho, p = (np.asarray(a) for a in (x, v, rho, p))
+        kind = np.asarray(self._file["kind"] if kind is None else kind).astype(np.int8)
+        retired = np.asarray(0 if retired is None else retired, np.int64)
         if self._count == 0:
             d = x.shape[1]
             f = self._file
@@ -215,10 +219,15 @@ class TrajectoryWriter:
             f.create_dataset("v", shape=(0, self._n, d), maxshape=(None, self._n, d), dtype=v.dtype, chunks=(1, self._n, d))
             f.create_dataset("rho", shape=(0, self._n), maxshape=(None, self._n), dtype=rho.dtype, chunks=(1, self._n))
             f.create_dataset("p", shape=(0, self._n), maxshape=(None, self._n), dtype=p.dtype, chunks=(1, self._n))
+            f.create_dataset("frame_kind", shape=(0, self._n), maxshape=(None, self._n), dtype=np.int8,
+                             chunks=(1, self._n))
+            f.create_dataset("retired", shape=(0,), maxshape=(None,), dtype=np.int64)
             for name in ("t", "x", "v", "rho", "p"):
                 f[name].attrs["units"] = UNITS[name]
+            f["frame_kind"].attrs["legend"] = json.dumps(KIND_LEGEND)
         k = self._count
-        for name, value in (("t", np.asarray(t, float)), ("x", x), ("v", v), ("rho", rho), ("p", p)):
+        for name, value in (("t", np.asarray(t, float)), ("x", x), ("v", v), ("rho", rho), ("p", p),
+                            ("frame_kind", kind), ("retired", retired)):
             ds = self._file[name]
             ds.resize(k + 1, axis=0)
             ds[k] = value
@@ -259,9 +268,10 @@ def save_result(path, result):
     scene = result.scene
     name = scene.meta.get("name", "") if scene is not None else ""
     with TrajectoryWriter(path, result.kind, np.asarray(result.state.m), result.params, _model_of(result), name) as w:
-        for k in range(len(result.frames.t)):
-            f = result.frames
-            w.append(f.t[k], f.x[k], f.v[k], f.rho[k], f.p[k])
+        f = result.frames
+        for k in range(len(f.t)):
+            w.append(f.t[k], f.x[k], f.v[k], f.rho[k], f.p[k], kind=None if f.kind is None else f.kind[k],
+                     retired=None if result.retired is None else result.retired[k])
         w.close(status=result.status.code, steps=result.steps, dt=result.dt, wall_time=result.wall_time)
 
 
@@ -276,19 +286,26 @@ def load_result(path):
     h5py = _h5py()
     try:
         with h5py.File(os.fspath(path), "r") as f:
-            frames = Frames(t=f["t"][()], x=f["x"][()], v=f["v"][()], rho=f["rho"][()], p=f["p"][()])
+            frame_kind = f["frame_kind"][()].astype(np.int32) if "frame_kind" in f else None
+            frames = Frames(t=f["t"][()], x=f["x"][()], v=f["v"][()], rho=f["rho"][()], p=f["p"][()],
+                            kind=frame_kind)
+            retired = f["retired"][()] if "retired" in f else None
             kind, m = f["kind"][()], f["m"][()]
             params = _read_params(f["params"])
             attrs = dict(f.attrs)
     except (OSError, KeyError) as err:
         raise ConfigError(f"{os.fspath(path)!r} is not a readable jaxsph trajectory: {err}") from None
-    state = State(x=frames.x[-1], v=frames.v[-1], rho=frames.rho[-1], m=m, kind=kind) if len(frames.t) else None
+    state = None
+    if len(frames.t):
+        last = kind if frames.kind is None else frames.kind[-1]
+        state = State(x=frames.x[-1], v=frames.v[-1], rho=frames.rho[-1], m=np.where(last != kind, 0, m), kind=last)
     return Result(
         frames=frames, kind=kind, status=Status(code=int(attrs.get("status", 0)), step=int(attrs.get("fail_step", -1)),
                                         time=float(attrs.get("fail_time", float("nan"))),
                                         particle=int(attrs.get("fail_particle", -1))),
         steps=int(attrs.get("steps", 0)), dt=float(attrs.get("dt", 0.0)), wall_time=float(attrs.get("wall_time", 0.0)),
         compile_time=0.0, compile_count=0, neighbor_regrowths=0, state=state, params=params, scene=None,
+        retired=retired,
     )
 
 
@@ -316,7 +333,8 @@ def write_vtu_series(folder, result, prefix: str = "frame"):
         mesh = meshio.Mesh(
             points=x, cells=[("vertex", np.arange(len(x)).reshape(-1, 1))],
             point_data={"velocity": v3, "speed": np.linalg.norm(v, axis=1), "density": np.asarray(f.rho[k], float),
-                        "pressure": np.asarray(f.p[k], float), "kind": np.asarray(result.kind, np.int32)},
+                        "pressure": np.asarray(f.p[k], float),
+                        "kind": np.asarray(result.kind if f.kind is None else f.kind[k], np.int32)},
         )
         name = f"{prefix}_{k:05d}.vtu"
         with atomic_path(os.path.join(folder, name)) as tmp:

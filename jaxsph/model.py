@@ -256,6 +256,11 @@ class Params:
       dt_tolerance: a step whose dt exceeds dt_tolerance × the stability limit of the current
         state stops the run with `StatusFlag.TIMESTEP` (see `jaxsph.timestep`); ``inf``
         lets a run go on past the limit, to see where and how a method fails.
+      max_retired: the fraction of the fluid particles that may leave a non-periodic domain.
+        A fluid particle that leaves it is retired (it becomes `PAD`: no mass, density ρ0,
+        frozen where it crossed; `Result.retired` counts them) and the run goes on; once
+        more than this fraction of the fluid has left, the run stops with
+        `StatusFlag.ESCAPE`. 0 stops it at the first.
     """
 
     h: Any = 0.04
@@ -280,6 +285,7 @@ class Params:
     delta: Any = 0.1
     sigma: Any = 0.0
     dt_tolerance: Any = 1.5
+    max_retired: Any = 0.01
 
     def astype(self, dtype) -> Params:
         """All leaves as ``dtype`` arrays (the working dtype of the positions), by `as_device`."""

@@ -22,13 +22,16 @@ __all__ = ["Frames", "Result", "SweepResult", "Trajectory", "decode_status"]
 @dataclasses.dataclass(frozen=True)
 class Frames:
     """Saved frames as NumPy arrays: t ``[F]``, x ``[F, n, d]``, v ``[F, n, d]``, rho, p ``[F, n]``
-    (a sweep's carry a leading member axis on x, v, rho and p)."""
+    and the particle kinds of each frame, kind ``[F, n]`` (a fluid particle that left the
+    domain is `PAD` from then on; None where a file holds no per-frame kinds). A sweep's
+    carry a leading member axis on x, v, rho, p and kind."""
 
     t: np.ndarray
     x: np.ndarray
     v: np.ndarray
     rho: np.ndarray
     p: np.ndarray
+    kind: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,7 +40,9 @@ class Result:
 
     Attributes:
       frames: the saved `Frames` (up to the last good state on failure).
-      kind: particle kinds ``[n]``.
+      kind: particle kinds ``[n]`` at the start (``frames.kind`` per frame).
+      retired: fluid particles retired by each frame ``[F]`` (int; those that left a
+        non-periodic domain, `Params.max_retired`).
       status: the decoded `Status`.
       steps: number of steps taken.
       dt: the time step: the fixed step, or for an adaptive run (`Model.time_step`) the mean
@@ -66,6 +71,7 @@ class Result:
     scene: Any
     dt_min: float = float("nan")
     dt_max: float = float("nan")
+    retired: np.ndarray | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -101,7 +107,8 @@ class SweepResult:
         per member ``[B]``.
       wall_time, compile_time, compile_count: for the whole sweep.
       neighbor_regrowths: reallocations of the shared neighbour capacity.
-      kind: particle kinds ``[n]``.
+      kind: particle kinds ``[n]`` at the start (``frames.kind`` per member and frame).
+      retired: fluid particles retired by each frame, per member ``[B, F]`` (int).
     """
 
     frames: Frames
@@ -117,6 +124,7 @@ class SweepResult:
     kind: np.ndarray
     dt_min: np.ndarray | None = None
     dt_max: np.ndarray | None = None
+    retired: np.ndarray | None = None
 
 
 def dt_words(dt: float, dt_min: float, dt_max: float) -> str:

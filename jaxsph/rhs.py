@@ -38,7 +38,7 @@ from jaxsph import density as density_lib
 from jaxsph import forces
 from jaxsph.errors import ConfigError
 from jaxsph.kernels import get_kernel
-from jaxsph.kinds import FLUID, WALL, kind_block
+from jaxsph.kinds import FLUID, PAD, WALL, kind_block
 from jaxsph.pairs import gather, pair_geometry
 from jaxsph.terms import Context, PairData, model_terms
 from jaxsph.walls import wall_rows as wall_rows_values
@@ -217,7 +217,10 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
 
         if terms.density.summation is not None:
             with jax.named_scope(f"density_{model.density}"):
-                rho = over_rows(lambda d: terms.density.summation(on(d)), every_row)
+                summed = over_rows(lambda d: terms.density.summation(on(d)), every_row)
+            # A PAD particle (padding, or a retired one) keeps its density: with no mass of its
+            # own it would sum to (nearly) nothing, and its k = p/ρ² would overflow.
+            rho = jnp.where(kind == PAD, rho, summed)
             drho = jnp.zeros_like(rho)
         else:
             def rate(d):

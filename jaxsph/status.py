@@ -31,7 +31,7 @@ class StatusFlag(enum.IntFlag):
 _MESSAGES = {
     StatusFlag.NONFINITE: "non-finite position, velocity or density",
     StatusFlag.DENSITY: "fluid density left [rho_min_ratio, rho_max_ratio]·rho0",
-    StatusFlag.ESCAPE: "a fluid particle left the domain",
+    StatusFlag.ESCAPE: "more than Params.max_retired of the fluid particles left the domain",
     StatusFlag.TIMESTEP: "the time step exceeds the acoustic/viscous/force stability limit",
     StatusFlag.NEIGHBOR_OVERFLOW: "neighbour list overflow (capacity too small)",
     StatusFlag.STEP_LIMIT: "the adaptive time step collapsed: max_steps steps did not reach the frame time",

@@ -19,13 +19,14 @@ from jaxsph.errors import ConfigError
 from jaxsph.interpolate import interpolate
 from jaxsph.io import atomic_path
 from jaxsph.kernels import get_kernel
-from jaxsph.kinds import FLUID
+from jaxsph.kinds import FLUID, PAD
 
 __all__ = [
     "FIELDS",
     "animate",
     "colour_field_grid",
     "field_values",
+    "frame_kind",
     "reconstruct_surface",
     "render_frame",
     "render_mesh",
@@ -74,12 +75,13 @@ def _figure(x, kind, values, field, title, size_px, dpi, limits=None, vrange=Non
     dim = x.shape[1]
     fig = plt.figure(figsize=(size_px[0] / dpi, size_px[1] / dpi), dpi=dpi)
     fluid = kind == FLUID
+    solid = (kind != FLUID) & (kind != PAD)  # padding and retired particles are not drawn
     lo = x.min(axis=0) if limits is None else limits[0]
     hi = x.max(axis=0) if limits is None else limits[1]
     vmin, vmax = (np.nanmin(values[fluid]), np.nanmax(values[fluid])) if vrange is None else vrange
     if dim == 3:
         ax = fig.add_subplot(projection="3d")
-        ax.scatter(*x[~fluid].T, s=0.5, c="0.7", alpha=0.2)
+        ax.scatter(*x[solid].T, s=0.5, c="0.7", alpha=0.2)
         sc = ax.scatter(*x[fluid].T, s=2, c=values[fluid], cmap="viridis", vmin=vmin, vmax=vmax)
         ax.set_xlim(lo[0], hi[0]), ax.set_ylim(lo[1], hi[1]), ax.set_zlim(lo[2], hi[2])
         ax.set_box_aspect(np.maximum(hi - lo, 1e-9))
@@ -93,7 +95,7 @@ def _figure(x, kind, values, field, title, size_px, dpi, limits=None, vrange=Non
         spacing = _spacing(x)
         width_pts = fig.get_size_inches()[0] * 72 * ax.get_position().width
         size = max((spacing / max(hi[0] - lo[0], 1e-9) * width_pts) ** 2, 0.5)
-        ax.scatter(x[~fluid, 0], y[~fluid], s=size, c="0.6", marker="s", linewidths=0)
+        ax.scatter(x[solid, 0], y[solid], s=size, c="0.6", marker="s", linewidths=0)
         sc = ax.scatter(x[fluid, 0], y[fluid], s=size, c=values[fluid], cmap="viridis", vmin=vmin, vmax=vmax,
                         linewidths=0)
     fig.colorbar(sc, ax=ax, label=field, shrink=0.8)
@@ -112,6 +114,12 @@ def render_frame(path, x, kind, values, field: str = "speed", title: str = "", s
     return path
 
 
+def frame_kind(result, k):
+    """The particle kinds of frame ``k`` of a `Result` (``frames.kind[k]``, or the kinds at the
+    start where the frames hold none)."""
+    return result.kind if result.frames.kind is None else result.frames.kind[k]
+
+
 def render_result(folder, result, field: str = "speed", frames=None, size_px=(800, 600)):
     """PNG snapshots of ``frames`` (default: first, middle, last) of a `Result`. Returns the paths."""
     f = result.frames
@@ -121,7 +129,8 @@ def render_result(folder, result, field: str = "speed", frames=None, size_px=(80
     for k in frames:
         values = field_values(f, k, field)
         path = os.path.join(folder, f"frame_{k:05d}.png")
-        render_frame(path, f.x[k], result.kind, values, field, f"t = {f.t[k]:.4g} s", size_px, limits=limits)
+        render_frame(path, f.x[k], frame_kind(result, k), values, field, f"t = {f.t[k]:.4g} s", size_px,
+                     limits=limits)
         paths.append(path)
     return paths
 
@@ -133,8 +142,7 @@ def animate(path, result, field: str = "speed", fps: int = 15, size_px=(800, 600
     plt = _plt()
     f = result.frames
     limits = (f.x.reshape(-1, f.x.shape[2]).min(axis=0), f.x.reshape(-1, f.x.shape[2]).max(axis=0))
-    fluid = result.kind == FLUID
-    all_values = np.concatenate([field_values(f, k, field)[fluid] for k in range(len(f.t))])
+    all_values = np.concatenate([field_values(f, k, field)[frame_kind(result, k) == FLUID] for k in range(len(f.t))])
     vrange = (float(np.nanmin(all_values)), float(np.nanmax(all_values)))
     ext = os.path.splitext(path)[1].lower()
     with atomic_path(path) as tmp, warnings.catch_warnings():
@@ -145,7 +153,7 @@ def animate(path, result, field: str = "speed", fps: int = 15, size_px=(800, 600
         kwargs = {"fps": fps, "macro_block_size": 1} if ext == ".mp4" else {"duration": 1.0 / fps}
         with imageio.get_writer(tmp, format="FFMPEG" if ext == ".mp4" else "GIF", **kwargs) as writer:
             for k in range(len(f.t)):
-                fig = _figure(np.asarray(f.x[k]), np.asarray(result.kind), field_values(f, k, field), field,
+                fig = _figure(np.asarray(f.x[k]), np.asarray(frame_kind(result, k)), field_values(f, k, field), field,
                               f"t = {f.t[k]:.4g} s", size_px, dpi, limits, vrange)
                 fig.canvas.draw()
                 frame = np.asarray(fig.canvas.buffer_rgba())[:, :, :3]

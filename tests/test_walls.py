@@ -335,7 +335,8 @@ def test_walls_stop_a_falling_column_and_none_lets_it_through():
     leaky = scene.replace(state=no_walls, model=scene.model.replace(walls="none", wall_suction=True))
     bad = js.simulate(leaky, t_end=t_end, n_frames=3, throw=False)
     assert js.StatusFlag.ESCAPE in bad.status.flags
-    with pytest.raises(js.SimulationError, match="a fluid particle left the domain; first failing: particle"):
+    with pytest.raises(js.SimulationError, match="more than Params.max_retired of the fluid particles left the domain; "
+                                                 "first failing: particle"):
         js.simulate(leaky, t_end=t_end, n_frames=3)
 
 

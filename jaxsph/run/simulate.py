@@ -84,11 +84,12 @@ class _Writer:
     def __init__(self, writer, sim, params):
         self.writer, self.sim, self.params = writer, sim, params
 
-    def append(self, t, state, kept):
-        self.writer.append(t, state.x, state.v, state.rho, self.sim.pressure(state.rho, kept, self.params))
+    def append(self, t, state, kept, retired):
+        self.writer.append(t, state.x, state.v, state.rho, self.sim.pressure(state.rho, kept, self.params),
+                           kind=state.kind, retired=retired)
 
     def frame(self, t, carries, ok):
-        self.append(t, carries[0].state, self.sim.kept(carries[0]))
+        self.append(t, carries[0].state, self.sim.kept(carries[0]), carries[0].retired)
 
     def close(self):
         pass
@@ -190,8 +191,8 @@ def simulate(
 
                 writer = _Writer(TrajectoryWriter(output, state.kind, state.m, params, model,
                                                   scene.meta.get("name", "")), sim, params)
-                for t, states, kept in zip(store.t, store.states, store.kept):
-                    writer.append(t, states[0], kept[0])
+                for t, states, kept, retired in zip(store.t, store.states, store.kept, store.retired):
+                    writer.append(t, states[0], kept[0], retired[0])
                 loop_observers.append(writer)
             if checkpoint is not None:
                 loop_observers.append(checkpoint_lib.Checkpoint(checkpoint, digest, store))
@@ -223,11 +224,13 @@ def simulate(
         v=np.stack([s.v for s in host]) if host else empty[0],
         rho=rho,
         p=sim.pressure(rho, stack_kept([k[0] for k in store.kept]), params) if host else empty[1],
+        kind=np.stack([s.kind for s in host]) if host else np.zeros((0, state.n), np.int32),
     )
+    retired = np.asarray([int(r[0]) for r in jax.device_get(store.retired)], np.int64)
     result = Result(
         frames=frames, kind=np.asarray(state.kind), status=status, steps=steps, dt=dt, dt_min=dt_min, dt_max=dt_max,
         wall_time=wall, compile_time=timer.total, compile_count=timer.count, neighbor_regrowths=n_regrow,
-        state=carry.state, params=params, scene=scene,
+        state=carry.state, params=params, scene=scene, retired=retired,
     )
     failure = None
     if not status.ok:

@@ -190,6 +190,7 @@ def sweep(
         nbrs0 = sim.allocate(state0.x)
         host_batch = jax.tree_util.tree_map(lambda a: np.asarray(a, dtype=sim.dtype), batch)
         frames_x, frames_v, frames_rho, valid_all, statuses, steps_all, dts = [], [], [], [], [], [], []
+        frames_kind, retired_all = [], []
         frames_kept = []
         lows, highs = [], []
         regrowths = 0
@@ -220,6 +221,7 @@ def sweep(
             while len(store.states) < n_times:
                 store.states.append([c.state for c in carries])
                 store.kept.append([sim.kept(c) for c in carries])
+                store.retired.append([c.retired for c in carries])
                 store.ok.append(np.zeros(size, bool))
             keep = len(kept)
             host = jax.device_get(store.states)
@@ -230,6 +232,9 @@ def sweep(
             frames_x.append(stacked("x"))
             frames_v.append(stacked("v"))
             frames_rho.append(stacked("rho"))
+            frames_kind.append(stacked("kind"))
+            retired_all.append(np.stack([np.concatenate([np.ravel(r) for r in frame])[:keep]
+                                         for frame in jax.device_get(store.retired)], axis=1).astype(np.int64))
             kept_frames = [stack_kept(frame) for frame in store.kept]  # each [members, ...] or None
             frames_kept.append(None if kept_frames[0] is None else
                                np.stack([k.reshape((-1,) + k.shape[2:])[:keep] for k in kept_frames], axis=1))
@@ -245,10 +250,11 @@ def sweep(
         rho = np.concatenate(frames_rho)
         p = sim.pressure(rho, None if frames_kept[0] is None else np.concatenate(frames_kept), host_batch)
     frames = Frames(t=frame_times(t_end, n_frames), x=np.concatenate(frames_x),
-                    v=np.concatenate(frames_v), rho=rho, p=p)
+                    v=np.concatenate(frames_v), rho=rho, p=p, kind=np.concatenate(frames_kind))
     return SweepResult(
         frames=frames, valid=np.concatenate(valid_all), params=host_batch, status=statuses,
         steps=np.concatenate(steps_all), dt=np.concatenate(dts), wall_time=time.perf_counter() - start,
         compile_time=timer.total, compile_count=timer.count, neighbor_regrowths=regrowths,
         kind=np.asarray(scene.state.kind), dt_min=np.concatenate(lows), dt_max=np.concatenate(highs),
+        retired=np.concatenate(retired_all),
     )

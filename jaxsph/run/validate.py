@@ -47,6 +47,7 @@ _RANGES = {
     "rho_max_ratio": (1.0, True, None),
     "delta": (0.0, True, None),
     "sigma": (0.0, True, None),
+    "max_retired": (0.0, True, 1.0),
 }
 
 _MESSAGES = {
