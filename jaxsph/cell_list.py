@@ -39,6 +39,7 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxsph import compiler
 from jaxsph._jax_md import partition
 
 from jaxsph.cell_grid import (CellGrid, blocks, host_take, row_candidates, run_counts, run_table, sorted_cells,
@@ -229,8 +230,8 @@ class CellNeighborFns:
         self.candidates = candidates
         self.host_entries = host_entries
         self._last = None  # (positions, capacities asked for, list) of the last allocation
-        self._count = jax.jit(lambda x, c: count_neighbors(grid, x, c, candidates), static_argnums=1)
-        self._build = jax.jit(lambda x, c, k: build(grid, x, c, k, candidates), static_argnums=(1, 2))
+        self._count = compiler.jit(lambda x, c: count_neighbors(grid, x, c, candidates), static_argnums=1)
+        self._build = compiler.jit(lambda x, c, k: build(grid, x, c, k, candidates), static_argnums=(1, 2))
 
     def allocate(self, x, extra_capacity: int = 0, at_least: tuple[int, int] = (0, 0)) -> partition.NeighborList:
         """A new list for positions ``x`` in the box frame (on the host; not under `jit`);

@@ -18,6 +18,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from jaxsph import compiler
 from jaxsph.kernels import Kernel
 from jaxsph.pairs import gather, pair_geometry, pair_sum
 
@@ -40,14 +41,19 @@ def interpolate(points, x, m, rho, field, kernel: Kernel, h, *, displacement=Non
     Returns:
       ``[q]`` or ``[q, c]`` interpolated values.
     """
-    return _interpolate(points, x, m, rho, field, h, kernel=kernel, displacement=displacement, shepard=shepard,
-                        block=block)
+    return _compiled()(points, x, m, rho, field, h, kernel=kernel, displacement=displacement, shepard=shepard,
+                       block=block)
 
 
-@functools.partial(jax.jit, static_argnames=("kernel", "displacement", "shepard", "block"))
+@functools.cache
+def _compiled():
+    """`_interpolate` compiled by `compiler.jit` (made on first use, so that importing the
+    module compiles nothing): one program per shape and kernel, since probes and centre lines
+    are read frame by frame, and run eagerly each call would compile its block loop anew."""
+    return compiler.jit(_interpolate, static_argnames=("kernel", "displacement", "shepard", "block"))
+
+
 def _interpolate(points, x, m, rho, field, h, *, kernel, displacement, shepard, block):
-    # One compiled program per shape and kernel: probes and centre lines are read frame by
-    # frame, and run eagerly each call would compile its block loop anew.
     points = jnp.asarray(points, x.dtype)
     field = jnp.asarray(field, x.dtype)
     vol = m / rho

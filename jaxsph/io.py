@@ -1,12 +1,15 @@
-"""Files: atomic writes, HDF5 trajectories, ParaView VTU series, checkpoints.
+"""Files: atomic writes, HDF5 trajectories, ParaView VTU series, CSV tables (`simulate`'s
+checkpoints are `jaxsph.run.checkpoint`, written through `atomic_path`).
 
 Every file is written to a temporary name beside its target and renamed onto it when complete
 (`atomic_path`), so a crash never leaves a truncated file: readers see the old file or the new
 one. HDF5 uses h5py and VTU uses meshio (the ``io`` extra: ``pip install -e ".[io]"``).
 
-HDF5 layout (one file per run): datasets ``t [F]``, ``x, v [F, n, d]``, ``rho, p [F, n]``
-(resizable along F, appended frame by frame), ``kind [n]``, ``m [n]``, each with a ``units``
-attribute (`UNITS`; ``kind`` a ``legend``); group ``params`` with one dataset per `Params`
+HDF5 layout (one file per run): datasets ``t [F]``, ``x, v [F, n, d]``, ``rho, p [F, n]``,
+``frame_kind [F, n]`` (int8: each frame's kinds, a retired particle `PAD`) and ``retired [F]``
+(fluid particles retired by each frame), resizable along F and appended frame by frame;
+``kind [n]`` and ``m [n]`` at the start; each with a ``units`` attribute (`UNITS`; the kinds a
+``legend``); group ``params`` with one dataset per `Params`
 leaf; attributes ``model`` (JSON of the `Model`), ``scene``, ``jaxsph_version``,
 ``kind_legend``, ``units``, ``status``, ``steps``, ``dt``, ``wall_time``, and for a failed run
 ``message``, ``fail_step``, ``fail_time``, ``fail_particle``, ``stable_dt``.

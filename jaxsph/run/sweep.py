@@ -16,8 +16,12 @@ once whatever the number of members, through the same run driver as `simulate`
 - a member that fails freezes with its own status while the others go on (a vmapped loop
   runs while any member has steps left, ``lax.psum`` over the members, and holds the ones
   that are done);
-- the neighbour lists share one capacity; when any member's list overflows, all lists are
-  rebuilt with a larger capacity and the chunk is rerun from its start.
+- the neighbour lists share one capacity; when a member's list overflows, `run.overflow.recover`
+  decides: on the cell build (the default) the groups that overflowed go on from where they
+  stopped with lists sized there and the others keep their frame (`resume_groups`); on
+  jax-md's build every group reruns the interval with half again the capacity (`regrow`).
+- a fluid particle that leaves the domain is retired per member (`Params.max_retired`);
+  `SweepResult.retired` counts them per member and frame.
 """
 
 from __future__ import annotations
