@@ -1,9 +1,10 @@
-"""Files: atomic writes, HDF5 trajectories, ParaView VTU series, CSV tables (`simulate`'s
-checkpoints are `jaxsph.run.checkpoint`, written through `atomic_path`).
+"""Files: HDF5 trajectories and sweep files, ParaView VTU series, CSV tables (`simulate`'s
+and `sweep`'s checkpoints are `jaxsph.run.checkpoint` and `jaxsph.run.sweep_checkpoint`).
 
-Every file is written to a temporary name beside its target and renamed onto it when complete
-(`atomic_path`), so a crash never leaves a truncated file: readers see the old file or the new
-one. HDF5 uses h5py and VTU uses meshio (the ``io`` extra: ``pip install -e ".[io]"``).
+Every file is written through `jaxsph.files.atomic_path` (re-exported here), so a crash never
+leaves a truncated file. HDF5 uses h5py and VTU uses meshio (the ``io`` extra:
+``pip install -e ".[io]"``). A sweep's file (`SweepWriter`) holds the same datasets with a
+leading member axis, and per member its status, steps and time steps.
 
 HDF5 layout (one file per run): datasets ``t [F]``, ``x, v [F, n, d]``, ``rho, p [F, n]``,
 ``frame_kind [F, n]`` (int8: each frame's kinds, a retired particle `PAD`) and ``retired [F]``
@@ -21,20 +22,22 @@ import contextlib
 import dataclasses
 import json
 import os
-import tempfile
 
 import numpy as np
 
 from jaxsph.errors import ConfigError
+from jaxsph.files import _temporary_file, atomic_path, check_writable, remove_stale_temporaries  # noqa: F401
 from jaxsph.model import Model, Params, State
-from jaxsph.results import Frames, Result
+from jaxsph.results import Frames, Result, SweepResult
 from jaxsph.status import Status
 
 __all__ = [
+    "SweepWriter",
     "TrajectoryWriter",
     "atomic_path",
     "check_writable",
     "load_result",
+    "load_sweep",
     "model_from_json",
     "model_to_json",
     "read_vtu",
@@ -43,80 +46,6 @@ __all__ = [
     "write_rows",
     "write_vtu_series",
 ]
-
-
-def _temporary_prefix(path) -> str:
-    return f".tmp-{os.path.basename(path)}-"
-
-
-def _file_mode() -> int:
-    """The mode a new file gets under the process's umask (0644 under umask 022)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
-@contextlib.contextmanager
-def atomic_path(path):
-    """Yield a temporary path beside ``path``; on success rename it onto ``path``.
-
-    The rename is atomic on POSIX file systems, so readers see the old file or the new one,
-    never a partial write; on an exception the temporary file is removed and ``path`` is
-    untouched. The file is published with the mode the umask gives a new file. The temporary
-    name is ``.tmp-<name>-<random>``, so `remove_stale_temporaries` finds what a killed
-    process left.
-    """
-    path = os.fspath(path)
-    tmp = _temporary_file(path)
-    try:
-        yield tmp
-        os.chmod(tmp, _file_mode())
-        try:
-            os.replace(tmp, path)
-        except OSError as err:
-            raise ConfigError(f"cannot write {path!r}: {err.strerror or err}") from None
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(tmp)
-        raise
-
-
-def _temporary_file(path: str) -> str:
-    """A new, empty temporary file beside ``path`` (`atomic_path`'s), or a `ConfigError`
-    naming ``path`` when it cannot be made there (no such folder and none can be made, no
-    permission, a read-only or full file system, a name too long)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    try:
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=_temporary_prefix(path), suffix=os.path.splitext(path)[1])
-    except OSError as err:
-        raise ConfigError(f"cannot write {path!r}: {err.strerror or err}") from None
-    os.close(fd)
-    return tmp
-
-
-def check_writable(name: str, path) -> None:
-    """Make and remove a temporary file beside ``path``, as `atomic_path` will: a
-    `ConfigError` naming ``name`` and ``path`` if it cannot be made."""
-    try:
-        os.remove(_temporary_file(os.fspath(path)))
-    except ConfigError as err:
-        raise ConfigError(f"{name}: {err}") from None
-
-
-def remove_stale_temporaries(path) -> list[str]:
-    """Remove the temporary files of `atomic_path` for ``path`` that a killed process left
-    beside it; returns their paths."""
-    folder = os.path.dirname(os.path.abspath(os.fspath(path)))
-    prefix = _temporary_prefix(os.fspath(path))
-    removed = []
-    if os.path.isdir(folder):
-        for name in os.listdir(folder):
-            if name.startswith(prefix):
-                with contextlib.suppress(FileNotFoundError):
-                    os.remove(os.path.join(folder, name))
-                    removed.append(os.path.join(folder, name))
-    return removed
 
 
 def write_rows(path, rows):
@@ -309,6 +238,97 @@ def load_result(path):
         steps=int(attrs.get("steps", 0)), dt=float(attrs.get("dt", 0.0)), wall_time=float(attrs.get("wall_time", 0.0)),
         compile_time=0.0, compile_count=0, neighbor_regrowths=0, state=state, params=params, scene=None,
         retired=retired,
+    )
+
+
+# Per-member datasets of a sweep file beside its frames (`SweepWriter`), with their dtypes.
+SWEEP_MEMBER_FIELDS = {"valid": bool, "retired": np.int64, "status": np.int64, "fail_step": np.int64,
+                       "fail_time": np.float64, "fail_particle": np.int64, "steps": np.int64, "dt": np.float64,
+                       "dt_min": np.float64, "dt_max": np.float64}
+
+
+class SweepWriter:
+    """A sweep's frames with a leading member axis, in one HDF5 file published atomically.
+
+    The file is made under a temporary name beside ``path`` with every dataset at its full
+    size (``x, v [B, F, n, d]``, ``rho, p, frame_kind [B, F, n]``, ``valid, retired [B, F]``
+    and per member ``status``, ``fail_step``, ``fail_time``, ``fail_particle``, ``steps``,
+    ``dt``, ``dt_min``, ``dt_max``), and `write` fills the rows of a batch of members as the
+    sweep finishes it (flushed each time), so the sweep holds no more than one batch in memory.
+    `close` writes the run's attributes and renames the file onto ``path``; a crash leaves
+    ``path`` as it was. `load_sweep` reads it back as a `SweepResult`.
+    """
+
+    def __init__(self, path, count, t, n, dim, dtype, kind, m, params, model, scene_name: str = ""):
+        h5py = _h5py()
+        self._path = os.fspath(path)
+        self._ctx = atomic_path(self._path)
+        self._tmp = self._ctx.__enter__()
+        f = self._file = h5py.File(self._tmp, "w")
+        t = np.asarray(t, float)
+        frames = len(t)
+        f.create_dataset("t", data=t).attrs["units"] = UNITS["t"]
+        f.create_dataset("kind", data=np.asarray(kind)).attrs["legend"] = json.dumps(KIND_LEGEND)
+        f.create_dataset("m", data=np.asarray(m)).attrs["units"] = UNITS["m"]
+        for name, shape, of in (("x", (count, frames, n, dim), dtype), ("v", (count, frames, n, dim), dtype),
+                                ("rho", (count, frames, n), dtype), ("p", (count, frames, n), dtype),
+                                ("frame_kind", (count, frames, n), np.int8)):
+            f.create_dataset(name, shape=shape, dtype=of, chunks=(1, 1) + shape[2:])
+            if name in UNITS:
+                f[name].attrs["units"] = UNITS[name]
+        f["frame_kind"].attrs["legend"] = json.dumps(KIND_LEGEND)
+        for name, of in SWEEP_MEMBER_FIELDS.items():
+            f.create_dataset(name, shape=(count, frames) if name in ("valid", "retired") else (count,), dtype=of)
+        _write_params(f.create_group("params"), params)
+        f.attrs.update(model=model_to_json(model), scene=scene_name, jaxsph_version=_version(),
+                       kind_legend=json.dumps(KIND_LEGEND), units=json.dumps(UNITS), members=int(count))
+
+    def write(self, start: int, part: dict) -> None:
+        """Fill members ``start`` .. ``start + len`` from ``part`` (host arrays keyed like the
+        datasets, ``kind`` for ``frame_kind``)."""
+        f = self._file
+        rows = slice(start, start + len(part["x"]))
+        for name in ("x", "v", "rho", "p", *SWEEP_MEMBER_FIELDS):
+            f[name][rows] = part[name]
+        f["frame_kind"][rows] = np.asarray(part["kind"]).astype(np.int8)
+        f.flush()
+
+    def close(self, **attrs) -> None:
+        """Write ``attrs`` (e.g. ``wall_time``) and publish the file."""
+        if self._file is None:
+            return
+        self._file.attrs.update(attrs)
+        self._file.close()
+        self._file = None
+        self._ctx.__exit__(None, None, None)
+
+    def abort(self) -> None:
+        """Drop the temporary file; ``path`` is left as it was."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+            with contextlib.suppress(FileNotFoundError):
+                os.remove(self._tmp)
+
+
+def load_sweep(path) -> SweepResult:
+    """Read a sweep file (`SweepWriter`, `sweep(output=...)`) back as a `SweepResult`."""
+    h5py = _h5py()
+    try:
+        with h5py.File(os.fspath(path), "r") as f:
+            frames = Frames(t=f["t"][()], x=f["x"][()], v=f["v"][()], rho=f["rho"][()], p=f["p"][()],
+                            kind=f["frame_kind"][()].astype(np.int32))
+            members = {name: f[name][()] for name in SWEEP_MEMBER_FIELDS}
+            params, kind, attrs = _read_params(f["params"]), f["kind"][()], dict(f.attrs)
+    except (OSError, KeyError) as err:
+        raise ConfigError(f"{os.fspath(path)!r} is not a readable jaxsph sweep file: {err}") from None
+    status = [Status(code=int(c), step=int(s), time=float(t), particle=int(q)) for c, s, t, q in
+              zip(members["status"], members["fail_step"], members["fail_time"], members["fail_particle"])]
+    return SweepResult(
+        frames=frames, valid=members["valid"], params=params, status=status, steps=members["steps"],
+        dt=members["dt"], wall_time=float(attrs.get("wall_time", 0.0)), compile_time=0.0, compile_count=0,
+        neighbor_regrowths=int(attrs.get("neighbor_regrowths", 0)), kind=kind, dt_min=members["dt_min"],
+        dt_max=members["dt_max"], retired=members["retired"],
     )
 
 

@@ -5,6 +5,12 @@ allocation relies on implicit rank promotion; `test_physics.test_strict_promotio
 library's own right-hand side and step under strict promotion instead.
 """
 
+import os
+import signal
+import subprocess
+import sys
+import time
+
 import jax
 import numpy as np
 import pytest
@@ -23,3 +29,20 @@ def tgv_small():
 def dtype_tol(dtype):
     """Relative tolerance for comparing computations in ``dtype``."""
     return 1e-4 if np.dtype(dtype) == np.float32 else 1e-10
+
+
+def kill_when(args, ready, timeout: float = 240.0):
+    """Start ``python args...`` (on the CPU), SIGKILL it as soon as ``ready()`` holds, and
+    assert that it was still running then (so that the kill interrupted it)."""
+    proc = subprocess.Popen([sys.executable, *map(str, args)], env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None and not ready():
+        time.sleep(0.1)
+    assert proc.poll() is None, "the run ended before it could be interrupted"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+
+def run_python(args) -> int:
+    """Run ``python args...`` to its end on the CPU; its exit status."""
+    return subprocess.run([sys.executable, *map(str, args)], env=dict(os.environ, JAX_PLATFORMS="cpu")).returncode

@@ -17,6 +17,7 @@ import pytest
 import jaxsph as js
 from jaxsph import io, viz
 from jaxsph.cli import main as cli_main
+from conftest import kill_when, run_python
 
 
 @pytest.fixture(scope="module")
@@ -93,36 +94,28 @@ _RESUME_SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_checkpoint_resume_is_bitwise_equal_to_an_uninterrupted_run(tmp_path):
     script = tmp_path / "run.py"
     script.write_text(_RESUME_SCRIPT)
     ckpt = tmp_path / "ckpt.h5"
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    proc = subprocess.Popen([sys.executable, str(script), str(ckpt), str(tmp_path / "killed.npy")], env=env)
-    deadline = time.time() + 240
-    frames_done = 0
-    while time.time() < deadline and proc.poll() is None:
-        if ckpt.exists():
-            with h5py.File(ckpt) as f:
-                frames_done = len(f["frames/t"])
-            if frames_done >= 5:
-                break
-        time.sleep(0.2)
-    assert proc.poll() is None, "the run ended before it could be interrupted"
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+
+    def five_frames():
+        if not ckpt.exists():
+            return False
+        with h5py.File(ckpt) as f:
+            return len(f["frames/t"]) >= 5
+
+    kill_when([script, ckpt, tmp_path / "killed.npy"], five_frames)
     assert not (tmp_path / "killed.npy").exists()
     with h5py.File(ckpt) as f:
         assert 5 <= len(f["frames/t"]) < 61
     # The killed run left its partial trajectory under a temporary name.
     assert list(tmp_path.glob(".tmp-ckpt.h5.traj.h5-*"))
-    resumed = subprocess.run([sys.executable, str(script), str(ckpt), str(tmp_path / "resumed.npy")], env=env)
-    assert resumed.returncode == 0
+    assert run_python([script, ckpt, tmp_path / "resumed.npy"]) == 0
     assert not list(tmp_path.glob(".tmp-*")), "the resumed run left a temporary file"
     assert len(io.load_result(str(ckpt) + ".traj.h5").frames.t) == 61
-    fresh = subprocess.run([sys.executable, str(script), str(tmp_path / "fresh.h5"), str(tmp_path / "fresh.npy")],
-                           env=env)
-    assert fresh.returncode == 0
+    assert run_python([script, tmp_path / "fresh.h5", tmp_path / "fresh.npy"]) == 0
     a, b = np.load(tmp_path / "resumed.npy"), np.load(tmp_path / "fresh.npy")
     assert a.shape == (61,) + a.shape[1:]
     np.testing.assert_array_equal(a, b)
@@ -302,6 +295,7 @@ def test_ctrl_c_in_the_loop_waits_for_the_frame_boundary_and_a_second_one_raises
         signal.signal(signal.SIGINT, inherited)
 
 
+@pytest.mark.slow
 def test_ctrl_c_exits_130_with_one_line_and_the_run_resumes(tmp_path):
     out = tmp_path / "run"
     argv = [sys.executable, "-m", "jaxsph", "run", "taylor_green", "--set", "nx=16", "--set", "h_over_dx=3.0",

@@ -97,6 +97,7 @@ NARROW = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("split", [1, 2, 3])
 def test_every_split_of_the_cells_lists_the_pairs_brute_force_finds(split):
     """Cells of side cut-off / ``split`` and their runs along axis 0 list the pairs brute

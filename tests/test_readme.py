@@ -37,6 +37,7 @@ def test_every_block_is_python_or_bash():
     assert sum(lang == "python" for lang, _, _ in _blocks()) >= 4
 
 
+@pytest.mark.slow
 def test_python_blocks_run_in_order(tmp_path):
     """In a fresh process, since a block may change process-wide JAX settings (the
     persistent compilation cache) or register a term."""

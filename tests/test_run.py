@@ -348,6 +348,7 @@ def test_escape_from_a_closed_domain_is_flagged():
     assert info.value.particle >= 0
 
 
+@pytest.mark.slow
 def test_rollout_gradient_matches_finite_differences(tgv_small):
     sc = tgv_small.replace(params=tgv_small.params.replace(dt=1e-3))
 
@@ -391,6 +392,7 @@ def test_acoustic_wave_conserves_energy(integrator):
     assert np.max(np.abs(e / e[0] - 1.0)) < tol
 
 
+@pytest.mark.slow
 def test_rollout_gradients_wrt_nu_and_stiffness_match_finite_differences(tgv_small):
     """100-step rollout, float64: jax.grad against central differences to relative 1e-4."""
     sc = tgv_small.replace(params=tgv_small.params.replace(dt=1e-3))
@@ -407,6 +409,7 @@ def test_rollout_gradients_wrt_nu_and_stiffness_match_finite_differences(tgv_sma
         assert float(g) == pytest.approx(fd, rel=1e-4)
 
 
+@pytest.mark.slow
 def test_rollout_gradient_wrt_initial_positions(tgv_small):
     from jax.test_util import check_grads
 

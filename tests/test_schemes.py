@@ -60,6 +60,7 @@ def test_register_refuses_the_wcsph_names_and_silent_overwrites(kept_scene):
     assert "kept" in model_lib.SCHEME_CHOICES
 
 
+@pytest.mark.slow
 def test_frame_pressure_comes_from_the_scheme_state(kept_scene, tmp_path):
     base, scene = kept_scene
     res = js.simulate(scene, t_end=0.04, n_frames=3, output=tmp_path / "run.h5")

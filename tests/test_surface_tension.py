@@ -199,6 +199,7 @@ def test_model_without_surface_tension_compiles_fewer_ops():
     assert none < flops(scene.model.replace(surface_tension="cohesion"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["csf", "cohesion"])
 def test_gradient_of_deformation_wrt_sigma_matches_finite_difference(name):
     scene = js.scenes.droplet(nx=8, dtype=np.float64, nu=0.05, amplitude=0.2, sigma=1.0)

@@ -185,6 +185,7 @@ def test_a_sweep_whose_list_overflows_runs_again_only_the_group_that_overflowed(
     assert tight_ends[1].nbrs.idx.shape == tight_ends[0].nbrs.idx.shape  # one capacity again
 
 
+@pytest.mark.slow
 def test_a_vectorised_group_goes_on_where_one_member_overflowed_and_the_other_had_finished():
     """Two members of the a/10 dam break (float64) as one vmapped group (``Members(2)``), a
     stiff one and a soft one that takes a quarter of its steps, with rows cut to six slots

@@ -236,6 +236,7 @@ def _tile_cases():
     }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(_tile_cases()))
 def test_right_hand_side_in_tiles_equals_the_whole_evaluation(name, monkeypatch):
     """A row-local model evaluates a long list tile by tile (`rhs.tile_rows`); with tiles of
@@ -596,6 +597,7 @@ def test_dam_break_converges_to_the_richardson_extrapolation():
         assert order > 0.5
 
 
+@pytest.mark.slow
 def test_dam_break_3d_runs_and_matches_2d_early():
     """The 3D column (side walls, free-slip not needed) falls like the 2D one at early times."""
     scene3 = js.scenes.dam_break(dx=0.125, dim=3, dtype=np.float32)

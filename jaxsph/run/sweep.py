@@ -30,21 +30,25 @@ import builtins
 import dataclasses
 import itertools
 import math
+import os
 import time
 
 import jax
 import numpy as np
 
 from jaxsph.errors import ConfigError
+from jaxsph.io import SweepWriter, remove_stale_temporaries
 from jaxsph.model import Params
 from jaxsph.neighbors import NeighborConfig
 from jaxsph.results import Frames, SweepResult, decode_status
+from jaxsph.run import sweep_checkpoint
 from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, frame_times, plan_steps, stack_kept
 from jaxsph.run.members import Members, local_mesh
 from jaxsph.run.program import make_simulation
 from jaxsph.run.timing import CompileTimer
 from jaxsph.run.simulate import MAX_STEPS
-from jaxsph.run.validate import validate, validate_count, validate_params, validate_time
+from jaxsph.run.validate import check_output, ensure_folder, validate, validate_count, validate_params, validate_time
+from jaxsph.status import Status
 
 __all__ = ["member_params", "sweep"]
 
@@ -127,6 +131,9 @@ def sweep(
     progress: bool = False,
     vectorize: int | None = None,
     max_steps: int = MAX_STEPS,
+    output=None,
+    checkpoint=None,
+    keep_frames: bool = True,
     **axes,
 ) -> SweepResult:
     """Run ``scene`` for every member of a parameter grid, as one vmapped compiled program.
@@ -146,6 +153,16 @@ def sweep(
         CPU one member's step already fills the cores) and all of a device's members on
         accelerators. Batches are padded to a multiple of devices × vectorize.
       max_steps: refuse (ConfigError, before the members run) a member that needs more steps.
+      output: path of an HDF5 file of the sweep (`jaxsph.io.SweepWriter`: frames with a
+        member axis, kinds, retired counts, status, steps and dt per member, the members'
+        Params), filled batch by batch as they finish and published atomically at the end;
+        `jaxsph.io.load_sweep` reads it back. Checked before the sweep runs.
+      checkpoint: a folder for one file per finished batch (`run.sweep_checkpoint`), each
+        written atomically; rerun with the same arguments, a killed sweep loads the batches
+        it finds and runs the rest, bitwise equal to an uninterrupted sweep.
+      keep_frames: hold every frame in memory for ``SweepResult.frames`` (True), or only each
+        member's last one (False; ``frames.t`` is then ``[t_end]``): with ``output`` and a
+        ``batch_size``, the sweep holds one batch at a time.
       **axes: Params leaf name -> values, e.g. ``nu=np.geomspace(1e-4, 1e-2, 8)``.
 
     Returns:
@@ -174,6 +191,18 @@ def sweep(
     if vectorize is not None and (isinstance(vectorize, bool) or not isinstance(vectorize, (int, np.integer))
                                   or vectorize < 1):
         raise ConfigError(f"sweep: vectorize must be an integer >= 1, got {vectorize!r}")
+    if output is not None:
+        output = check_output("output", output)
+    if checkpoint is not None:
+        if not isinstance(checkpoint, (str, os.PathLike)):
+            raise ConfigError(f"checkpoint: must be a folder path, got {checkpoint!r}")
+        checkpoint = os.fspath(checkpoint)
+        if os.path.isfile(checkpoint):
+            raise ConfigError(f"checkpoint: {checkpoint!r} is a file; a sweep's checkpoint is a folder (one file "
+                              "per batch)")
+        ensure_folder("checkpoint", checkpoint)
+    if not isinstance(keep_frames, (bool, np.bool_)):
+        raise ConfigError(f"keep_frames: must be True or False, got {keep_frames!r}")
 
     start = time.perf_counter()
     mesh = local_mesh()
@@ -193,72 +222,117 @@ def sweep(
         state0, _ = sim.prepare(scene.state, scene.params)
         nbrs0 = sim.allocate(state0.x)
         host_batch = jax.tree_util.tree_map(lambda a: np.asarray(a, dtype=sim.dtype), batch)
-        frames_x, frames_v, frames_rho, valid_all, statuses, steps_all, dts = [], [], [], [], [], [], []
-        frames_kind, retired_all = [], []
-        frames_kept = []
-        lows, highs = [], []
-        regrowths = 0
-        n_batches = math.ceil(count / size)
-        for b0 in range(0, count, size):
-            kept = list(range(b0, min(b0 + size, count)))
-            rows = np.asarray(kept + [kept[-1]] * (size - len(kept)))
-            groups = []
-            for g0 in range(0, size, group):
-                pg = members.shard(_take(host_batch, rows[g0:g0 + group]))
-                groups.append(Group(sim.init(state0, pg, nbrs0), pg, None, None))
-            limits = np.concatenate([np.asarray(g.carry.limit) for g in groups])
-            plan = plan_steps(scene.model, np.asarray(batch.dt, float)[rows], limits, t_end, n_frames, max_steps)
-            dt, n_sub = plan.dt, plan.n_steps
-            for k, g in enumerate(groups):
-                part = slice(k * group, (k + 1) * group)
-                g.dt, g.n_steps = members.shard((dt[part].astype(sim.dtype), n_sub[part]))
+        times = frame_times(t_end, n_frames)
+        digest = sweep_checkpoint.fingerprint(scene, batch, t_end, n_frames, size) if checkpoint is not None else ""
+        writer = None
+        if output is not None:
+            remove_stale_temporaries(output)
+            writer = SweepWriter(output, count, times, state0.n, state0.x.shape[1], sim.dtype, state0.kind, state0.m,
+                                 host_batch, scene.model, scene.meta.get("name", ""))
+        parts, regrowths = [], 0
+        try:
+            for b0 in range(0, count, size):
+                loaded = sweep_checkpoint.load_batch(checkpoint, digest, b0) if checkpoint is not None else None
+                if loaded is None:
+                    part, grown = _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, count,
+                                             t_end, n_frames, max_steps, progress)
+                    if checkpoint is not None:
+                        sweep_checkpoint.save_batch(checkpoint, digest, b0, part, grown)
+                else:
+                    part, grown = loaded
+                regrowths += grown
+                if writer is not None:
+                    writer.write(b0, part)
+                # Without keep_frames only each member's last frame stays in memory.
+                parts.append(part if keep_frames else _last_frame(part))
+        except BaseException:
+            if writer is not None:
+                writer.abort()
+            raise
+    wall = time.perf_counter() - start
+    if writer is not None:
+        writer.close(wall_time=wall, neighbor_regrowths=regrowths)
 
-            store = FrameStore(keep=sim.kept)
-            if n_frames > 1:
-                store.frame(0.0, [g.carry for g in groups], np.ones(size, bool))
-            observers = [store]
-            if progress:
-                observers.append(ProgressBar(float(t_end), f"sweep {b0 // size + 1}/{n_batches}"))
-            carries, grown = drive(sim, groups, frame_targets(t_end, n_frames), observers)
-            regrowths += grown
-            # Frames after every member failed repeat the frozen (last good) states.
-            while len(store.states) < n_times:
-                store.states.append([c.state for c in carries])
-                store.kept.append([sim.kept(c) for c in carries])
-                store.retired.append([c.retired for c in carries])
-                store.ok.append(np.zeros(size, bool))
-            keep = len(kept)
-            host = jax.device_get(store.states)
+    def joined(name):
+        return np.concatenate([part[name] for part in parts])
 
-            def stacked(field, host=host, keep=keep):
-                return np.stack([np.concatenate([getattr(s, field) for s in frame])[:keep] for frame in host], axis=1)
-
-            frames_x.append(stacked("x"))
-            frames_v.append(stacked("v"))
-            frames_rho.append(stacked("rho"))
-            frames_kind.append(stacked("kind"))
-            retired_all.append(np.stack([np.concatenate([np.ravel(r) for r in frame])[:keep]
-                                         for frame in jax.device_get(store.retired)], axis=1).astype(np.int64))
-            kept_frames = [stack_kept(frame) for frame in store.kept]  # each [members, ...] or None
-            frames_kept.append(None if kept_frames[0] is None else
-                               np.stack([k.reshape((-1,) + k.shape[2:])[:keep] for k in kept_frames], axis=1))
-            valid_all.append(np.stack(store.ok, axis=1)[:keep])
-            final = jax.device_get([(c.status, c.fail_step, c.t, c.fail_particle, c.step, c.dt_min, c.dt_max)
-                                    for c in carries])
-            code, fail_step, t_fail, particle, steps, low, high = (np.concatenate(col)[:keep] for col in _zip(*final))
-            statuses.extend(decode_status(*member) for member in _zip(code, fail_step, t_fail, particle))
-            steps_all.append(steps)
-            reported = plan.members(keep).reported(t_fail, steps, low, high)
-            for out, values in _zip((dts, lows, highs), reported):
-                out.append(values)
-        rho = np.concatenate(frames_rho)
-        p = sim.pressure(rho, None if frames_kept[0] is None else np.concatenate(frames_kept), host_batch)
-    frames = Frames(t=frame_times(t_end, n_frames), x=np.concatenate(frames_x),
-                    v=np.concatenate(frames_v), rho=rho, p=p, kind=np.concatenate(frames_kind))
+    statuses = [Status(code=int(c), step=int(s), time=float(t), particle=int(q)) for c, s, t, q in
+                _zip(joined("status"), joined("fail_step"), joined("fail_time"), joined("fail_particle"))]
+    frames = Frames(t=times if keep_frames else times[-1:], x=joined("x"), v=joined("v"), rho=joined("rho"),
+                    p=joined("p"), kind=joined("kind"))
     return SweepResult(
-        frames=frames, valid=np.concatenate(valid_all), params=host_batch, status=statuses,
-        steps=np.concatenate(steps_all), dt=np.concatenate(dts), wall_time=time.perf_counter() - start,
-        compile_time=timer.total, compile_count=timer.count, neighbor_regrowths=regrowths,
-        kind=np.asarray(scene.state.kind), dt_min=np.concatenate(lows), dt_max=np.concatenate(highs),
-        retired=np.concatenate(retired_all),
+        frames=frames, valid=joined("valid"), params=host_batch, status=statuses, steps=joined("steps"),
+        dt=joined("dt"), wall_time=wall, compile_time=timer.total, compile_count=timer.count,
+        neighbor_regrowths=regrowths, kind=np.asarray(scene.state.kind), dt_min=joined("dt_min"),
+        dt_max=joined("dt_max"), retired=joined("retired"),
     )
+
+
+def _last_frame(part: dict) -> dict:
+    """``part`` with only its last frame (the per-frame fields keep a frame axis of 1)."""
+    framed = ("x", "v", "rho", "p", "kind", "valid", "retired")
+    return {name: (value[:, -1:] if name in framed else value) for name, value in part.items()}
+
+
+def _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, count, t_end, n_frames, max_steps,
+               progress) -> tuple[dict, int]:
+    """Run the members ``b0`` .. ``b0 + size`` (the last batch padded by repeating its last
+    member); returns their part (host arrays with a leading member axis, `PART_FIELDS`, the
+    padding dropped) and the neighbour-list regrowths."""
+    n_times = len(frame_times(t_end, n_frames))
+    group = members.group
+    kept = list(range(b0, min(b0 + size, count)))
+    rows = np.asarray(kept + [kept[-1]] * (size - len(kept)))
+    groups = []
+    for g0 in range(0, size, group):
+        pg = members.shard(_take(host_batch, rows[g0:g0 + group]))
+        groups.append(Group(sim.init(state0, pg, nbrs0), pg, None, None))
+    limits = np.concatenate([np.asarray(g.carry.limit) for g in groups])
+    plan = plan_steps(scene.model, np.asarray(batch.dt, float)[rows], limits, t_end, n_frames, max_steps)
+    dt, n_sub = plan.dt, plan.n_steps
+    for k, g in enumerate(groups):
+        part = slice(k * group, (k + 1) * group)
+        g.dt, g.n_steps = members.shard((dt[part].astype(sim.dtype), n_sub[part]))
+
+    store = FrameStore(keep=sim.kept)
+    if n_frames > 1:
+        store.frame(0.0, [g.carry for g in groups], np.ones(size, bool))
+    observers = [store]
+    if progress:
+        observers.append(ProgressBar(float(t_end), f"sweep {b0 // size + 1}/{math.ceil(count / size)}"))
+    carries, grown = drive(sim, groups, frame_targets(t_end, n_frames), observers)
+    # Frames after every member failed repeat the frozen (last good) states.
+    while len(store.states) < n_times:
+        store.states.append([c.state for c in carries])
+        store.kept.append([sim.kept(c) for c in carries])
+        store.retired.append([c.retired for c in carries])
+        store.ok.append(np.zeros(size, bool))
+    keep = len(kept)
+    host = jax.device_get(store.states)
+
+    def stacked(field, rows_kept=size):
+        return np.stack([np.concatenate([getattr(s, field) for s in frame])[:rows_kept] for frame in host], axis=1)
+
+    # The pressure of all `size` rows (padding included), so that every batch calls one program.
+    rho = stacked("rho")
+    kept_frames = [stack_kept(frame) for frame in store.kept]  # each [members, ...] or None
+    kept_all = None if kept_frames[0] is None else np.stack(
+        [k.reshape((-1,) + k.shape[2:]) for k in kept_frames], axis=1)
+    p = sim.pressure(rho, kept_all, _take(host_batch, rows))[:keep]
+    final = jax.device_get([(c.status, c.fail_step, c.t, c.fail_particle, c.step, c.dt_min, c.dt_max) for c in carries])
+    code, fail_step, t_fail, particle, steps, low, high = (np.concatenate(col)[:keep] for col in _zip(*final))
+    status = [decode_status(*member) for member in _zip(code, fail_step, t_fail, particle)]
+    reported_dt, reported_low, reported_high = plan.members(keep).reported(t_fail, steps, low, high)
+    part = dict(
+        x=stacked("x")[:keep], v=stacked("v")[:keep], rho=rho[:keep], p=p, kind=stacked("kind")[:keep],
+        valid=np.stack(store.ok, axis=1)[:keep],
+        retired=np.stack([np.concatenate([np.ravel(r) for r in frame])[:keep]
+                          for frame in jax.device_get(store.retired)], axis=1).astype(np.int64),
+        status=np.asarray([st.code for st in status], np.int64),
+        fail_step=np.asarray([st.step for st in status], np.int64),
+        fail_time=np.asarray([st.time for st in status], np.float64),
+        fail_particle=np.asarray([st.particle for st in status], np.int64),
+        steps=np.asarray(steps, np.int64), dt=np.asarray(reported_dt, np.float64),
+        dt_min=np.asarray(reported_low, np.float64), dt_max=np.asarray(reported_high, np.float64),
+    )
+    return part, grown
