@@ -18,7 +18,6 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from jaxsph import compiler
 from jaxsph.kernels import Kernel
 from jaxsph.pairs import gather, pair_geometry, pair_sum
 
@@ -41,18 +40,15 @@ def interpolate(points, x, m, rho, field, kernel: Kernel, h, *, displacement=Non
     Returns:
       ``[q]`` or ``[q, c]`` interpolated values.
     """
-    return _compiled()(points, x, m, rho, field, h, kernel=kernel, displacement=displacement, shepard=shepard,
-                       block=block)
+    return _interpolate(points, x, m, rho, field, h, kernel=kernel, displacement=displacement, shepard=shepard,
+                        block=block)
 
 
-@functools.cache
-def _compiled():
-    """`_interpolate` compiled by `compiler.jit` (made on first use, so that importing the
-    module compiles nothing): one program per shape and kernel, since probes and centre lines
-    are read frame by frame, and run eagerly each call would compile its block loop anew."""
-    return compiler.jit(_interpolate, static_argnames=("kernel", "displacement", "shepard", "block"))
-
-
+# A plain `jax.jit`, not `compiler.jit`: interpolation is called inside users' jitted losses,
+# and JAX refuses compiler options on a nested jit. One compiled program per shape and kernel:
+# probes and centre lines are read frame by frame, and run eagerly each call would compile its
+# block loop anew.
+@functools.partial(jax.jit, static_argnames=("kernel", "displacement", "shepard", "block"))
 def _interpolate(points, x, m, rho, field, h, *, kernel, displacement, shepard, block):
     points = jnp.asarray(points, x.dtype)
     field = jnp.asarray(field, x.dtype)
