@@ -32,6 +32,7 @@ import jax
 import numpy as np
 
 from jaxsph.errors import ConfigError
+from jaxsph.run.members import to_host
 from jaxsph.status import FAILURE_MASK, StatusFlag
 
 __all__ = ["FrameStore", "Group", "ProgressBar", "StepPlan", "check_step_count", "drive", "frame_targets",
@@ -128,7 +129,7 @@ class Group:
 
 def status_codes(carries) -> np.ndarray:
     """The status bits of every member of ``carries`` (one host sync)."""
-    return np.concatenate([np.atleast_1d(np.asarray(c.status)) for c in carries])
+    return np.concatenate([np.atleast_1d(a) for a in to_host([c.status for c in carries])])
 
 
 @contextlib.contextmanager
@@ -223,7 +224,7 @@ def stack_kept(kept):
     array with a leading frame axis, or None."""
     if not kept or any(k is None for k in kept):
         return None
-    return np.stack([np.asarray(k) for k in jax.device_get(kept)])
+    return np.stack(to_host(list(kept)))
 
 
 class ProgressBar:
@@ -240,7 +241,7 @@ class ProgressBar:
 
     def frame(self, t, carries, ok):
         self._bar.update(float(t) - self._bar.n)
-        steps = max(int(np.max(np.asarray(c.step))) for c in carries)
+        steps = max(int(np.max(a)) for a in to_host([c.step for c in carries]))
         rate = (steps - self._steps_before) / max(time.perf_counter() - self._clock, 1e-9)
         self._bar.set_postfix_str(f"{steps} steps, {rate:.0f} steps/s")
 

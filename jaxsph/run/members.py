@@ -1,5 +1,6 @@
-"""How a sweep's members are grouped and placed: `Members` (members per device, the mesh)
-and `local_mesh` (one axis over the local devices, `jax.sharding`)."""
+"""How a sweep's members are grouped and placed: `Members` (members per device, the mesh),
+`local_mesh` (one axis over the devices, `jax.sharding`: under `jax.distributed` those of
+every process) and `to_host` (member arrays back to every process)."""
 
 from __future__ import annotations
 
@@ -7,9 +8,10 @@ import dataclasses
 
 import jax
 import numpy as np
+from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-__all__ = ["AXIS", "MEMBERS", "Members", "local_mesh"]
+__all__ = ["AXIS", "MEMBERS", "Members", "local_mesh", "to_host"]
 
 AXIS = "batch"
 """The mesh axis a sweep's members are split over."""
@@ -38,6 +40,18 @@ class Members:
 
 
 def local_mesh() -> Mesh | None:
-    """A one-axis mesh over the local devices (None for a single device)."""
+    """A one-axis mesh over the devices, every process's under `jax.distributed` (None for a
+    single device)."""
     devices = jax.devices()
     return Mesh(np.asarray(devices), (AXIS,)) if len(devices) > 1 else None
+
+
+def to_host(tree):
+    """NumPy copies of ``tree``'s arrays on the host. Where an array spans devices of other
+    processes (a sweep under `jax.distributed`), the whole tree is gathered from every process
+    (`multihost_utils.process_allgather`): a collective, which every process reaches in the
+    same order since all run the same sweep, and after which each holds every member."""
+    leaves = jax.tree_util.tree_leaves(tree)
+    if any(isinstance(a, jax.Array) and not a.is_fully_addressable for a in leaves):
+        return jax.tree_util.tree_map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
+    return jax.tree_util.tree_map(np.asarray, jax.device_get(tree))

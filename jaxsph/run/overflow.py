@@ -20,6 +20,7 @@ from jaxsph._jax_md import partition
 from jaxsph.compiler import jit
 from jaxsph.integrators import Carry
 from jaxsph.neighbors import to_box
+from jaxsph.run.members import to_host
 from jaxsph.status import StatusFlag
 
 __all__ = ["recover", "regrow", "resume", "resume_groups", "sized_capacities"]
@@ -77,7 +78,7 @@ def rebuilt(sim, carries: list[Carry], rows: int, cells: int) -> list[Carry]:
             if extra:
                 template = sim.allocate(x0, extra_capacity=extra)
         lists = [_rebuild_program(sim.space)(template, c.state.x, half_box) for c in carries]
-        if not any(np.any(jax.device_get(nb.did_buffer_overflow)) for nb in lists):
+        if not any(np.any(a) for a in to_host([nb.did_buffer_overflow for nb in lists])):
             return [dataclasses.replace(c, nbrs=sim.members.shard(nb)) for c, nb in zip(carries, lists)]
         rows = int(1.5 * template.idx.shape[1]) + 1
         cells = int(1.5 * template.cell_list_capacity) + 1
@@ -98,9 +99,10 @@ def resume_groups(sim, starts: list[Carry], stopped: list[Carry], n_steps: list)
     cells = max(int(c.nbrs.cell_list_capacity) for c in (*starts, *stopped))
     overflowed, over = [], []
     for c in stopped:
-        members = np.flatnonzero(np.atleast_1d(np.asarray(c.status)) & flag)
-        codes = np.atleast_1d(np.asarray(c.nbrs.error.code))
-        overflowed += [(sim.allocate(np.asarray(c.state.x[m])), int(codes[m])) for m in members]
+        status, codes, x = to_host((c.status, c.nbrs.error.code, c.state.x))
+        members = np.flatnonzero(np.atleast_1d(status) & flag)
+        codes = np.atleast_1d(codes)
+        overflowed += [(sim.allocate(x[m]), int(codes[m])) for m in members]
         over.append(len(members) > 0)
     rows, cells = sized_capacities(rows, cells, overflowed)
     bases, steps_left, pending = [], [], []

@@ -6,9 +6,11 @@ once whatever the number of members, through the same run driver as `simulate`
 (`run.driver.drive`), one group of carries per call of the chunk loop:
 
 - the members form groups of ``devices × vectorize`` (`run.members.Members`); each group is
-  one call of the compiled chunk loop, sharded over the local devices (``jax.sharding.Mesh``,
-  ``NamedSharding`` and ``jax.shard_map``; under ``jax.distributed`` the same code spans
-  hosts). On a device the ``vectorize`` members of a group advance as one vmapped loop (the
+  one call of the compiled chunk loop, sharded over the devices (``jax.sharding.Mesh``,
+  ``NamedSharding`` and ``jax.shard_map``). Under ``jax.distributed`` the mesh spans every
+  process's devices: each process runs the same sweep, its devices take their members, and
+  every process gets every member back (`run.members.to_host`); the first process writes the
+  output and checkpoint files. On a device the ``vectorize`` members of a group advance as one vmapped loop (the
   default on accelerators) or, with ``vectorize=1`` (the default on CPU), as the solo program;
 - every member has its own stable time step (viscous and acoustic limits move with ν and the
   stiffness), lowered so that an integer number of its steps fills each frame interval, so
@@ -43,7 +45,7 @@ from jaxsph.neighbors import NeighborConfig
 from jaxsph.results import Frames, SweepResult, decode_status
 from jaxsph.run import sweep_checkpoint
 from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, frame_times, plan_steps, stack_kept
-from jaxsph.run.members import Members, local_mesh
+from jaxsph.run.members import Members, local_mesh, to_host
 from jaxsph.run.program import make_simulation
 from jaxsph.run.timing import CompileTimer
 from jaxsph.run.simulate import MAX_STEPS
@@ -225,7 +227,9 @@ def sweep(
         times = frame_times(t_end, n_frames)
         digest = sweep_checkpoint.fingerprint(scene, batch, t_end, n_frames, size) if checkpoint is not None else ""
         writer = None
-        if output is not None:
+        # Every process holds every member (`to_host`); the first one writes the files.
+        first_process = jax.process_index() == 0
+        if output is not None and first_process:
             remove_stale_temporaries(output)
             writer = SweepWriter(output, count, times, state0.n, state0.x.shape[1], sim.dtype, state0.kind, state0.m,
                                  host_batch, scene.model, scene.meta.get("name", ""))
@@ -236,7 +240,7 @@ def sweep(
                 if loaded is None:
                     part, grown = _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, count,
                                              t_end, n_frames, max_steps, progress)
-                    if checkpoint is not None:
+                    if checkpoint is not None and first_process:
                         sweep_checkpoint.save_batch(checkpoint, digest, b0, part, grown)
                 else:
                     part, grown = loaded
@@ -287,7 +291,7 @@ def _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, 
     for g0 in range(0, size, group):
         pg = members.shard(_take(host_batch, rows[g0:g0 + group]))
         groups.append(Group(sim.init(state0, pg, nbrs0), pg, None, None))
-    limits = np.concatenate([np.asarray(g.carry.limit) for g in groups])
+    limits = np.concatenate([np.atleast_1d(a) for a in to_host([g.carry.limit for g in groups])])
     plan = plan_steps(scene.model, np.asarray(batch.dt, float)[rows], limits, t_end, n_frames, max_steps)
     dt, n_sub = plan.dt, plan.n_steps
     for k, g in enumerate(groups):
@@ -308,7 +312,7 @@ def _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, 
         store.retired.append([c.retired for c in carries])
         store.ok.append(np.zeros(size, bool))
     keep = len(kept)
-    host = jax.device_get(store.states)
+    host = to_host(store.states)
 
     def stacked(field, rows_kept=size):
         return np.stack([np.concatenate([getattr(s, field) for s in frame])[:rows_kept] for frame in host], axis=1)
@@ -319,7 +323,7 @@ def _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, 
     kept_all = None if kept_frames[0] is None else np.stack(
         [k.reshape((-1,) + k.shape[2:]) for k in kept_frames], axis=1)
     p = sim.pressure(rho, kept_all, _take(host_batch, rows))[:keep]
-    final = jax.device_get([(c.status, c.fail_step, c.t, c.fail_particle, c.step, c.dt_min, c.dt_max) for c in carries])
+    final = to_host([(c.status, c.fail_step, c.t, c.fail_particle, c.step, c.dt_min, c.dt_max) for c in carries])
     code, fail_step, t_fail, particle, steps, low, high = (np.concatenate(col)[:keep] for col in _zip(*final))
     status = [decode_status(*member) for member in _zip(code, fail_step, t_fail, particle)]
     reported_dt, reported_low, reported_high = plan.members(keep).reported(t_fail, steps, low, high)
@@ -327,7 +331,7 @@ def _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, 
         x=stacked("x")[:keep], v=stacked("v")[:keep], rho=rho[:keep], p=p, kind=stacked("kind")[:keep],
         valid=np.stack(store.ok, axis=1)[:keep],
         retired=np.stack([np.concatenate([np.ravel(r) for r in frame])[:keep]
-                          for frame in jax.device_get(store.retired)], axis=1).astype(np.int64),
+                          for frame in to_host(store.retired)], axis=1).astype(np.int64),
         status=np.asarray([st.code for st in status], np.int64),
         fail_step=np.asarray([st.step for st in status], np.int64),
         fail_time=np.asarray([st.time for st in status], np.float64),
