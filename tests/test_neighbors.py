@@ -278,6 +278,7 @@ def test_a_first_sweep_compiles_its_group_loop_and_the_frames_pressure_only():
     assert res.compile_count == 2
 
 
+@pytest.mark.slow
 def test_a_list_allocated_on_a_lattice_holds_the_disordered_flow():
     """On a lattice with h = 2 dx and a 0.4 h skin the cut-off 2.8 dx lies just inside the
     shell at √8 dx, so the count at allocation (20) is below that of the same fluid out of

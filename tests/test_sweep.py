@@ -86,6 +86,7 @@ def test_sweep_errors(tgv_small):
         js.sweep(tgv_small, 0.01, nu=[0.01], vectorize=0)
 
 
+@pytest.mark.slow
 def test_sharded_sweep_equals_unsharded(tmp_path):
     script = textwrap.dedent("""
         import jax
@@ -132,6 +133,7 @@ def test_a_sweeps_regrowth_grows_only_what_overflowed(tgv_small):
         np.testing.assert_array_equal(np.sort(np.asarray(grown.nbrs.idx[m]), axis=1), np.sort(np.asarray(nbrs.idx), axis=1))
 
 
+@pytest.mark.slow
 def test_a_sweep_whose_list_overflows_runs_again_only_the_group_that_overflowed():
     """Two members of the a/10 dam break (float64) in groups of one (the CPU default), the
     second with a list of two thirds of the capacities whose reference lies half a tank away,

@@ -324,6 +324,7 @@ def test_row_blocks_only_where_the_model_can_use_them():
     assert js.rhs.row_blocks(periodic.model, periodic.state.kind) is None  # every row is fluid
 
 
+@pytest.mark.slow
 def test_walls_stop_a_falling_column_and_none_lets_it_through():
     """With walls the dam-break fluid stays inside; with walls='none' it falls out of the box
     and the status reports an escape (not NaN, not silence)."""
