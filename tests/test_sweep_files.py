@@ -69,13 +69,15 @@ def test_a_checkpoint_resumes_the_batches_it_lacks(scene, reference, tmp_path):
     assert loaded.compile_count == 0
 
 
-_KILLED_SCRIPT = '''
+KILLED = dict(t_end=0.2, n_frames=3, nu=[0.01, 0.018, 0.026, 0.034, 0.042, 0.05], batch_size=1)
+_KILLED_SCRIPT = f'''
 import sys
+import jax
+jax.config.update("jax_enable_x64", True)
 import numpy as np
 import jaxsph as js
 scene = js.scenes.taylor_green(nx=16, dtype=np.float64)
-res = js.sweep(scene, t_end=0.2, n_frames=3, nu=list(np.linspace(0.01, 0.05, 6)), batch_size=1,
-               checkpoint=sys.argv[1])
+res = js.sweep(scene, checkpoint=sys.argv[1], **{KILLED!r})
 np.save(sys.argv[2], np.stack([res.frames.x, res.frames.v]))
 '''
 
@@ -93,8 +95,8 @@ def test_a_killed_sweep_resumes_bitwise(tmp_path):
     assert 2 <= len(batches()) < 6 and not (tmp_path / "killed.npy").exists()
     assert run_python([script, folder, tmp_path / "resumed.npy"]) == 0
     assert not list(folder.glob(".tmp-*")), "the resumed sweep left a temporary file"
-    assert run_python([script, tmp_path / "whole", tmp_path / "whole.npy"]) == 0
-    np.testing.assert_array_equal(np.load(tmp_path / "resumed.npy"), np.load(tmp_path / "whole.npy"))
+    whole = js.sweep(js.scenes.taylor_green(nx=16, dtype=np.float64), **KILLED)  # uninterrupted, here
+    np.testing.assert_array_equal(np.load(tmp_path / "resumed.npy"), np.stack([whole.frames.x, whole.frames.v]))
 
 
 def test_bad_sweep_files_are_refused(scene, tmp_path):
