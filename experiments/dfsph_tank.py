@@ -14,14 +14,18 @@ step are reused by every iteration.
 
     python experiments/dfsph_tank.py            # about a minute on 2 CPU cores
     python experiments/dfsph_tank.py --density continuity --wall-increment linear --tolerance 1e-7
+    python experiments/dfsph_tank.py --density continuity --wall-increment linear --tolerance 1e-6 \
+        --steps 400 --nx 20                     # the surface breaks up (a few minutes)
 
 Prints, for H/20 and H/40: the pressure solved to a 1e-7 mean density error on the resting
 lattice against ρ g (H − y) (L2), the mean acceleration it leaves, and the largest speed over
 40 steps of 0.005 s (H/20) and 0.0035 s (H/40) with the pressure's L2 at the last. Options:
 ``--density continuity`` corrects the density carried from the last step's prediction in
 place of the summation density; ``--wall-increment linear`` gives every wall particle the
-hydrostatic increment, not only those below the fluid particle; ``--tolerance`` sets the
-40-step runs' density tolerance.
+hydrostatic increment, not only those below the fluid particle; ``--viscosity monaghan``
+adds the scene's artificial viscosity; ``--tolerance`` sets the runs' density tolerance,
+``--steps`` their length (speeds and the pressure's L2 are printed at its quarters), ``--nx``
+the tanks.
 """
 
 from __future__ import annotations
@@ -58,6 +62,9 @@ WALL_MIRROR = 2.0
 DENSITY = "summation"
 """The fluid density the solve corrects: "summation" (SPlisHSPlasH's, ρ_i = Σ_j m_j W_ij at
 x_n) or "continuity" (carried from the last step's predicted ρ_i + dt Dρ_i/Dt, ρ0 at t = 0)."""
+
+VISCOSITY = "none"
+"""The Model's viscosity: "none", or "monaghan" (the tank scene's α = 0.05 at its c0)."""
 
 WALL_INCREMENT = "below"
 """The wall's hydrostatic increment ρ_i g·(x_b − x_i): "below" only for wall particles below
@@ -303,7 +310,7 @@ def _tank(nx, tolerance, max_iterations):
     DENSITY_TOLERANCE, MAX_ITERATIONS = tolerance, max_iterations
     scene = js.scenes.hydrostatic_tank(nx=nx)
     dx = scene.meta["dx"]
-    model = js.Model(dim=2, kernel="cubic_spline", density="summation", viscosity="none", walls="no_slip",
+    model = js.Model(dim=2, kernel="cubic_spline", density="summation", viscosity=VISCOSITY, walls="no_slip",
                      gravity=True, scheme="dfsph_experiment")
     state = scene.state.replace(m=np.full(scene.state.n, lattice_mass("cubic_spline", 2, dx, 2 * dx, 1000.0),
                                           np.float32))
@@ -316,17 +323,22 @@ def _tank(nx, tolerance, max_iterations):
 
 
 def main(argv=None) -> int:
-    global DENSITY, WALL_INCREMENT
+    global DENSITY, WALL_INCREMENT, VISCOSITY
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--density", choices=("summation", "continuity"), default="summation")
     parser.add_argument("--wall-increment", choices=("below", "linear"), default="below")
+    parser.add_argument("--viscosity", choices=("none", "monaghan"), default="none")
     parser.add_argument("--tolerance", type=float, default=DENSITY_TOLERANCE_DEFAULT,
-                        help="the density solve's tolerance in the 40-step runs (default 1e-4)")
+                        help="the density solve's tolerance in the runs (default 1e-4)")
+    parser.add_argument("--steps", type=int, default=40, help="steps of each run (default 40)")
+    parser.add_argument("--nx", type=int, nargs="*", default=[20, 40], help="tanks H/nx (20 and 40)")
     args = parser.parse_args(argv)
-    DENSITY, WALL_INCREMENT = args.density, args.wall_increment
+    DENSITY, WALL_INCREMENT, VISCOSITY = args.density, args.wall_increment, args.viscosity
     js.schemes.register("dfsph_experiment", DFSPH, replace=True)
-    print(f"density {DENSITY}, wall increment {WALL_INCREMENT}, 40-step tolerance {args.tolerance:g}")
-    for nx, dt in ((20, 0.005), (40, 0.0035)):
+    print(f"density {DENSITY}, wall increment {WALL_INCREMENT}, viscosity {VISCOSITY}, "
+          f"run tolerance {args.tolerance:g}, {args.steps} steps")
+    for nx in args.nx:
+        dt = {20: 0.005, 40: 0.0035}.get(nx, 0.1 / nx)
         scene, step, carry, params = _tank(nx, 1e-7, 5000)
         solved = step(carry, params, jnp.float32(0.002))
         fluid = np.asarray(scene.state.kind) == FLUID
@@ -341,12 +353,16 @@ def main(argv=None) -> int:
         print(f"H/{nx}: solved at rest in {int(solved.scheme.density_iterations)} iterations, "
               f"p L2 against rho g (H - y) {l2(solved):.4f}, mean |a| {acc.mean():.3f} m/s^2, largest {acc.max():.3f}")
         scene, step, carry, params = _tank(nx, args.tolerance, 5000 if args.tolerance < 1e-5 else 1000)
-        speeds = []
-        for _ in range(40):
+        speeds, pressures = [], []
+        for _ in range(args.steps):
             carry = step(carry, params, jnp.float32(dt))
             speeds.append(float(np.abs(np.asarray(carry.state.v)[fluid]).max()))
-        print(f"H/{nx}: largest speed after 10, 20, 30, 40 steps of {dt} s: "
-              + ", ".join(f"{speeds[k]:.3f}" for k in (9, 19, 29, 39)) + f" m/s; p L2 at step 40 {l2(carry):.4f}")
+            pressures.append(l2(carry))
+        marks = [max(1, round(args.steps * q / 4)) - 1 for q in (1, 2, 3, 4)]
+        print(f"H/{nx}: largest speed after " + ", ".join(str(k + 1) for k in marks) + f" steps of {dt} s: "
+              + ", ".join(f"{speeds[k]:.3f}" for k in marks) + " m/s; p L2 then "
+              + ", ".join(f"{pressures[k]:.4f}" for k in marks)
+              + ("" if int(carry.status) == 0 else f"; stopped at step {int(carry.fail_step)} (status {int(carry.status)})"))
     return 0
 
 
