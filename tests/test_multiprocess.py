@@ -15,6 +15,7 @@ NU = [0.01, 0.02, 0.03, 0.04, 0.05]
 _WORKER = '''
 import os, sys
 os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+os.environ["JAX_PLATFORMS"] = "cpu"
 import jax
 jax.config.update("jax_cpu_collectives_implementation", "gloo")
 jax.config.update("jax_enable_x64", True)
