@@ -85,16 +85,20 @@ def _or_and_first(a, b):
     return a[0] | b[0], jnp.minimum(a[1], b[1])
 
 
-def retire(sp, state, params):
+def retire(sp, state, params, retired):
     """Retire the fluid particles outside the domain's non-periodic bounds: each becomes
     `PAD` (no mass, velocity 0, density ρ0; only fluid particles move, so it stays where it
-    crossed), so that no sum, no dt rule and no check sees it again. Returns the new state, the mask of the particles
-    retired ``[n]`` and their count. Scenes that are periodic on every axis return the state
-    as it is (and a count of 0)."""
+    crossed), so that no sum, no dt rule and no check sees it again.
+
+    ``retired`` is the count retired before this step. Returns the new state, the count
+    retired so far, and the mask ``[n]`` of this step's particles where the fraction of the
+    fluid retired so far passes ``Params.max_retired`` (the particles `StatusFlag.ESCAPE`
+    blames; all False below it). A scene periodic on every axis returns its state as it is.
+    """
     fluid = state.kind == FLUID
     domain = sp.domain
     if all(domain.periodic):
-        return state, jnp.zeros_like(fluid), jnp.zeros((), jnp.int32)
+        return state, retired, jnp.zeros_like(fluid)
     lower = jnp.asarray(domain.lower, state.x.dtype)[None, :]
     upper = jnp.asarray(domain.upper, state.x.dtype)[None, :]
     outside = ((state.x < lower) | (state.x > upper)) & ~jnp.asarray(domain.periodic)[None, :]
@@ -105,7 +109,10 @@ def retire(sp, state, params):
         v=jnp.where(gone[:, None], 0.0, state.v).astype(state.v.dtype),
         rho=jnp.where(gone, params.rho0, state.rho).astype(state.rho.dtype),
     )
-    return state, gone, jnp.sum(gone, dtype=jnp.int32)
+    retired = retired + jnp.sum(gone, dtype=jnp.int32)
+    left = jnp.sum(state.kind == FLUID, dtype=jnp.int32)
+    fraction = retired.astype(state.x.dtype) / jnp.maximum(retired + left, 1).astype(state.x.dtype)
+    return state, retired, gone & (fraction > params.max_retired)
 
 
 def _check(model, scheme, state, own, nbrs, params, dt, escaped):
@@ -157,13 +164,7 @@ def make_step(model, sp, neighbor_update=None, rows=None):
         """One step; with ``active`` False the carry is returned unchanged (batched loops run
         every member for the longest member's step count and hold the finished ones)."""
         state, own, nbrs = advance(carry.scheme, carry.state, carry.nbrs, params, dt)
-        state, gone, count = retire(sp, state, params)
-        retired = carry.retired + count
-        # The fraction of the fluid retired so far; past Params.max_retired the run stops,
-        # blaming the particles retired in this step.
-        fluid_left = jnp.sum(state.kind == FLUID, dtype=jnp.int32)
-        fraction = retired.astype(state.x.dtype) / jnp.maximum(retired + fluid_left, 1).astype(state.x.dtype)
-        escaped = gone & (fraction > params.max_retired)
+        state, retired, escaped = retire(sp, state, params, carry.retired)
         bits, particle, limit = _check(model, scheme, state, own, nbrs, params, dt, escaped)
         bits = jnp.where(active, bits, 0)
         proposed = dataclasses.replace(
