@@ -53,6 +53,8 @@ SCENES = {
     "dam_break": (_t_end_dam_break, 51),
     "droplet": (lambda s: 5.0, 51),
     "square_droplet": (lambda s: 2.0, 41),
+    "open_channel": (lambda s: 2.0, 21),
+    "cylinder_channel": (lambda s: 4.0, 41),
 }
 
 
@@ -234,8 +236,14 @@ def _run(args):
     steps = f"{res.steps} steps of dt = {dt_words(res.dt, res.dt_min, res.dt_max)}"
     retired = int(res.retired[-1]) if res.retired is not None and len(res.retired) else 0
     left = f" ({retired} retired: they left the domain)" if retired else ""
+    through = ""
+    if res.zone_mass is not None and res.zone_mass.size:
+        per = " per metre" if scene.model.dim == 2 else ""
+        through = "; mass through the zones' faces " + ", ".join(
+            f"{zone.kind} {mass:.4g} kg{per}" for zone, mass in zip(scene.domain.zones, res.zone_mass[-1]))
     print(f"{args.scene}: {res.status.message}; {steps} to t = {t_last:.4g} s, "
-          f"{scene.state.n} particles{left}, {wall:.1f} s wall ({res.compile_time:.1f} s compiling); files in {out}")
+          f"{scene.state.n} particles{left}{through}, {wall:.1f} s wall ({res.compile_time:.1f} s compiling); "
+          f"files in {out}")
     return 0 if res.status.ok else 1
 
 

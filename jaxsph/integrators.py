@@ -1,7 +1,7 @@
 """The loop carry and the status-checked step of a scheme.
 
 A step advances the state with the `Scheme` the Model names (`jaxsph.schemes`: leapfrog or
-symplectic-Euler WCSPH), retires the fluid particles that left a non-periodic domain
+symplectic-Euler WCSPH), runs the open boundaries' zone step (`jaxsph.zones`), retires the fluid particles that left a non-periodic domain
 (`retire`), checks the new state and, on the first failure, keeps the old one (see
 `status`). The scheme owns its part of the carry (`Carry.scheme`) and its dt limit.
 """
@@ -14,6 +14,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsph import eos as eos_lib
+from jaxsph import zones
+from jaxsph.kernels import get_kernel
 from jaxsph.kinds import FLUID, PAD
 from jaxsph.neighbors import to_box
 from jaxsph.schemes import resolve
@@ -30,7 +33,9 @@ class Carry:
     stability limit of the state (the scheme's ``limit``, found by the step's status check;
     ``inf`` in a blank carry), the smallest and largest time step taken (``inf`` and 0
     before the first; kept by the run's chunk loop, `run.chunk.make_chunk`, not by the
-    step), and the number of fluid particles retired so far (`retire`)."""
+    step), the number of fluid particles retired so far (`retire`), and the mass that
+    crossed each open-boundary zone's face so far ``[Z]`` (`jaxsph.zones`; empty without
+    zones)."""
 
     state: object
     scheme: object
@@ -44,6 +49,7 @@ class Carry:
     dt_min: jax.Array
     dt_max: jax.Array
     retired: jax.Array
+    crossed: jax.Array
 
 
 def update_neighbors(sp):
@@ -51,9 +57,10 @@ def update_neighbors(sp):
     return lambda nbrs, x: nbrs.update(to_box(sp, x))
 
 
-def blank_carry(model, state, nbrs) -> Carry:
+def blank_carry(model, state, nbrs, zones: int = 0) -> Carry:
     """A carry at t = 0 with the scheme's blank state (host arrays, or tracers if ``state`` is
-    traced); `first_carry` turns it into the carry a run starts from."""
+    traced), for a domain of ``zones`` open-boundary zones; `first_carry` turns it into the
+    carry a run starts from."""
     dtype = state.x.dtype
 
     def full(shape, value=0, of=dtype):
@@ -65,6 +72,7 @@ def blank_carry(model, state, nbrs) -> Carry:
         step=full((), of=np.int32), status=full((), of=np.int32),
         fail_step=full((), -1, np.int32), fail_particle=full((), -1, np.int32),
         limit=full((), np.inf), dt_min=full((), np.inf), dt_max=full(()), retired=full((), of=np.int32),
+        crossed=full((zones,)),
     )
 
 
@@ -115,10 +123,11 @@ def retire(sp, state, params, retired):
     return state, retired, gone & (fraction > params.max_retired)
 
 
-def _check(model, scheme, state, own, nbrs, params, dt, escaped):
+def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry):
     """Status bits of a new state, the first particle to blame (-1 if none) and the state's
     stability limit; ``escaped`` ``[n]`` marks the particles whose retirement passed
-    ``Params.max_retired`` (`StatusFlag.ESCAPE`)."""
+    ``Params.max_retired`` (`StatusFlag.ESCAPE`); ``dry``: an inflow found no free slot
+    (`StatusFlag.POOL`; False without zones)."""
     fluid = state.kind == FLUID
     real = state.kind != PAD
     finite = (
@@ -145,7 +154,10 @@ def _check(model, scheme, state, own, nbrs, params, dt, escaped):
         found
         | jnp.where(too_big, int(StatusFlag.TIMESTEP), 0)
         | jnp.where(nbrs.did_buffer_overflow, int(StatusFlag.NEIGHBOR_OVERFLOW), 0)
-    ).astype(jnp.int32)
+    )
+    if dry is not None:
+        bits = bits | jnp.where(dry, int(StatusFlag.POOL), 0)
+    bits = bits.astype(jnp.int32)
     particle = jnp.where(first < n, first, -1).astype(jnp.int32)
     return bits, particle, limit
 
@@ -159,17 +171,22 @@ def make_step(model, sp, neighbor_update=None, rows=None):
     """
     scheme = resolve(model)
     advance = scheme.make_advance(model, sp, rows, neighbor_update or update_neighbors(sp))
+    zone_step = zones.make_zone_step(model, sp, get_kernel(model.kernel, model.dim), eos_lib.equation(model.eos))
 
     def step(carry, params, dt, active=True):
         """One step; with ``active`` False the carry is returned unchanged (batched loops run
         every member for the longest member's step count and hold the finished ones)."""
         state, own, nbrs = advance(carry.scheme, carry.state, carry.nbrs, params, dt)
+        crossed, dry = carry.crossed, None
+        if zone_step is not None:
+            state, crossed, dry = zone_step(state, nbrs.idx, carry.crossed, params, carry.t + dt, dt)
         state, retired, escaped = retire(sp, state, params, carry.retired)
-        bits, particle, limit = _check(model, scheme, state, own, nbrs, params, dt, escaped)
+        bits, particle, limit = _check(model, scheme, state, own, nbrs, params, dt, escaped, dry)
         bits = jnp.where(active, bits, 0)
         proposed = dataclasses.replace(
             carry, state=state, scheme=own, nbrs=nbrs,
             t=carry.t + dt, step=carry.step + 1, limit=limit.astype(carry.limit.dtype), retired=retired,
+            crossed=crossed,
         )
         frozen = (carry.status != 0) | ~jnp.asarray(active)
         stop = frozen | (bits != 0)

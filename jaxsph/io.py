@@ -136,14 +136,22 @@ class TrajectoryWriter:
         self._n = len(np.asarray(kind))
         self._count = 0
 
-    def append(self, t, x, v, rho, p, kind=None, retired=None):
+    def append(self, t, x, v, rho, p, kind=None, retired=None, zone_mass=None, m=None):
         """Add one frame (NumPy or device arrays); ``kind``: the frame's particle kinds ``[n]``
         (dataset ``frame_kind``, default the file's ``kind``), ``retired``: the fluid
-        particles retired by then (dataset ``retired``, default 0)."""
+        particles retired by then (dataset ``retired``, default 0); ``zone_mass``: the mass
+        through each open-boundary zone's face by then ``[Z]`` (dataset ``zone_mass``, written
+        where the first frame gives one of Z > 0); ``m``: the frame's masses ``[n]`` (dataset
+        ``frame_m``, likewise; open boundaries move masses between slots)."""
         x, v, rho, p = (np.asarray(a) for a in (x, v, rho, p))
         kind = np.asarray(self._file["kind"] if kind is None else kind).astype(np.int8)
         retired = np.asarray(0 if retired is None else retired, np.int64)
+        extra = [(name, np.asarray(value)) for name, value in (("zone_mass", zone_mass), ("frame_m", m))
+                 if value is not None and np.size(value)]
         if self._count == 0:
+            for name, value in extra:
+                self._file.create_dataset(name, shape=(0,) + value.shape, maxshape=(None,) + value.shape,
+                                          dtype=value.dtype)
             d = x.shape[1]
             f = self._file
             f.create_dataset("t", shape=(0,), maxshape=(None,), dtype="f8")
@@ -159,7 +167,8 @@ class TrajectoryWriter:
             f["frame_kind"].attrs["legend"] = json.dumps(KIND_LEGEND)
         k = self._count
         for name, value in (("t", np.asarray(t, float)), ("x", x), ("v", v), ("rho", rho), ("p", p),
-                            ("frame_kind", kind), ("retired", retired)):
+                            ("frame_kind", kind), ("retired", retired),
+                            *[(name, value) for name, value in extra if name in self._file]):
             ds = self._file[name]
             ds.resize(k + 1, axis=0)
             ds[k] = value
@@ -203,7 +212,9 @@ def save_result(path, result):
         f = result.frames
         for k in range(len(f.t)):
             w.append(f.t[k], f.x[k], f.v[k], f.rho[k], f.p[k], kind=None if f.kind is None else f.kind[k],
-                     retired=None if result.retired is None else result.retired[k])
+                     retired=None if result.retired is None else result.retired[k],
+                     zone_mass=None if result.zone_mass is None else result.zone_mass[k],
+                     m=None if f.m is None else f.m[k])
         w.close(status=result.status.code, steps=result.steps, dt=result.dt, wall_time=result.wall_time)
 
 
@@ -220,8 +231,9 @@ def load_result(path):
         with h5py.File(os.fspath(path), "r") as f:
             frame_kind = f["frame_kind"][()].astype(np.int32) if "frame_kind" in f else None
             frames = Frames(t=f["t"][()], x=f["x"][()], v=f["v"][()], rho=f["rho"][()], p=f["p"][()],
-                            kind=frame_kind)
+                            kind=frame_kind, m=f["frame_m"][()] if "frame_m" in f else None)
             retired = f["retired"][()] if "retired" in f else None
+            zone_mass = f["zone_mass"][()] if "zone_mass" in f else None
             kind, m = f["kind"][()], f["m"][()]
             params = _read_params(f["params"])
             attrs = dict(f.attrs)
@@ -230,14 +242,15 @@ def load_result(path):
     state = None
     if len(frames.t):
         last = kind if frames.kind is None else frames.kind[-1]
-        state = State(x=frames.x[-1], v=frames.v[-1], rho=frames.rho[-1], m=np.where(last != kind, 0, m), kind=last)
+        m_last = np.where(last != kind, 0, m) if frames.m is None else frames.m[-1]
+        state = State(x=frames.x[-1], v=frames.v[-1], rho=frames.rho[-1], m=m_last, kind=last)
     return Result(
         frames=frames, kind=kind, status=Status(code=int(attrs.get("status", 0)), step=int(attrs.get("fail_step", -1)),
                                         time=float(attrs.get("fail_time", float("nan"))),
                                         particle=int(attrs.get("fail_particle", -1))),
         steps=int(attrs.get("steps", 0)), dt=float(attrs.get("dt", 0.0)), wall_time=float(attrs.get("wall_time", 0.0)),
         compile_time=0.0, compile_count=0, neighbor_regrowths=0, state=state, params=params, scene=None,
-        retired=retired,
+        retired=retired, zone_mass=zone_mass,
     )
 
 

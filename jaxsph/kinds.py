@@ -1,6 +1,10 @@
 """Particle kinds, and where the particles of one kind sit in the arrays.
 
-PAD particles pad arrays to a fixed size: no mass, no forces, they never move.
+PAD particles pad arrays to a fixed size: no mass, no forces, they never move (a scene with
+open boundaries keeps its free slots as PAD and parks them, `jaxsph.zones`). INFLOW and
+OUTFLOW particles are the buffers of open boundaries (`jaxsph.zones`): they act on the fluid
+as neighbours, with velocities and densities the zone prescribes or extrapolates, and are not
+integrated.
 """
 
 from __future__ import annotations
@@ -8,11 +12,15 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-__all__ = ["FLUID", "PAD", "WALL", "kind_block"]
+__all__ = ["BUFFER_KINDS", "FLUID", "INFLOW", "KINDS", "OUTFLOW", "PAD", "WALL", "kind_block"]
 
 FLUID = 0
 WALL = 1
 PAD = 2
+INFLOW = 3
+OUTFLOW = 4
+BUFFER_KINDS = (INFLOW, OUTFLOW)
+KINDS = (FLUID, WALL, PAD, INFLOW, OUTFLOW)
 
 
 def kind_block(kind, value) -> tuple[int, int] | None:

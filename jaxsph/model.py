@@ -16,6 +16,7 @@ import jax
 import numpy as np
 
 from jaxsph import terms
+from jaxsph import zones as zones_lib
 from jaxsph.errors import ConfigError
 from jaxsph.kinds import FLUID, PAD, WALL, kind_block
 
@@ -261,6 +262,11 @@ class Params:
         frozen where it crossed; `Result.retired` counts them) and the run goes on; once
         more than this fraction of the fluid has left, the run stops with
         `StatusFlag.ESCAPE`. 0 stops it at the first.
+      u_in: the inflow speed of open boundaries (`jaxsph.zones`; m/s): the uniform speed, or
+        the largest of a parabolic profile.
+      t_ramp: the inflow's start-up time (s): its speed rises as ½(1 − cos(π t/t_ramp))
+        until then; 0 starts it at full speed.
+      p_out: the pressure an outflow zone prescribes (Pa, as the EOS gives it).
     """
 
     h: Any = 0.04
@@ -286,6 +292,9 @@ class Params:
     sigma: Any = 0.0
     dt_tolerance: Any = 1.5
     max_retired: Any = 0.01
+    u_in: Any = 0.0
+    t_ramp: Any = 0.0
+    p_out: Any = 0.0
 
     def astype(self, dtype) -> Params:
         """All leaves as ``dtype`` arrays (the working dtype of the positions), by `as_device`."""
@@ -330,11 +339,16 @@ class Domain:
     Periodic axes wrap; on the others a fluid particle leaving [lower, upper] has escaped
     (it crossed a wall or left the open box). Wall particles lie outside [lower, upper], within
     one neighbour cut-off h·(1 + skin) of it, where the neighbour search pads closed axes.
+
+    ``zones``: open boundaries, a tuple of `jaxsph.zones.Zone` (inflow and outflow buffers
+    behind faces of the box, on non-periodic axes); the neighbour search then pads every
+    closed axis by their reach as well (`reach`).
     """
 
     lower: tuple[float, ...]
     upper: tuple[float, ...]
     periodic: tuple[bool, ...]
+    zones: tuple = ()
 
     def __post_init__(self):
         lo = tuple(float(a) for a in np.atleast_1d(self.lower))
@@ -350,6 +364,12 @@ class Domain:
         object.__setattr__(self, "lower", lo)
         object.__setattr__(self, "upper", hi)
         object.__setattr__(self, "periodic", per)
+        object.__setattr__(self, "zones", zones_lib.check_zones(self.zones, lo, hi, per))
+
+    @property
+    def reach(self) -> float:
+        """How far beyond the box the zones' particles may lie (0 without zones)."""
+        return max((z.reach for z in self.zones), default=0.0)
 
     @property
     def dim(self) -> int:

@@ -10,7 +10,8 @@ pairs inside the support h stay complete between rebuilds. The build is `cell_li
 give the same pairs, in another order within a row.
 
 Periodic axes use ``space.periodic`` over the domain box. Non-periodic axes are padded by one
-cut-off on each side of the domain (so no pair wraps) and a fully non-periodic domain uses
+cut-off on each side of the domain (so no pair wraps), and by the reach of its open-boundary
+zones (`jaxsph.zones`), and a fully non-periodic domain uses
 ``space.free``. Positions are handed to jax-md relative to the padded box's lower corner, as
 its cell list expects; displacements are translation invariant, so the physics sees the
 user's coordinates.
@@ -107,7 +108,7 @@ def make_space(domain, cutoff: float, dtype=np.float32) -> Space:
 def _make_space(domain, cutoff: float, dtype: str) -> Space:
     lower = np.asarray(domain.lower)
     box = domain.box.copy()
-    pad = float(cutoff)
+    pad = float(cutoff) + float(getattr(domain, "reach", 0.0))
     periodic = np.asarray(domain.periodic)
     origin = np.where(periodic, lower, lower - pad)
     box = np.where(periodic, box, box + 2.0 * pad)

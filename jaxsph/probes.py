@@ -2,17 +2,20 @@
 
 Each takes positions ``x`` ``[n, d]`` (or a frame stack ``[F, n, d]``) and kinds ``[n]``;
 they are pure array code, so they work on `Frames` from `simulate`, under `jit`, and inside a
-differentiable loss on a `rollout` trajectory.
+differentiable loss on a `rollout` trajectory. `body_force` is the exception: it evaluates the
+scene's right-hand side on each frame of a `Result`.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxsph.interpolate import interpolate
 from jaxsph.kinds import FLUID
 
-__all__ = ["column_height", "front_position", "wall_pressure"]
+__all__ = ["body_force", "body_force_of", "column_height", "frame_state", "front_position", "wall_pressure"]
 
 
 def front_position(x, kind, axis: int = 0):
@@ -44,3 +47,50 @@ def wall_pressure(points, x, m, rho, p, kind, kernel, h, shepard: bool = True):
     fluid = jnp.asarray(kind) == FLUID
     m_f = jnp.where(fluid, jnp.asarray(m), 0.0)
     return interpolate(points, x, m_f, rho, p, kernel, h, shepard=shepard)
+
+
+def frame_state(result, k: int):
+    """The `State` of frame ``k`` of a `Result`: its positions, velocities, densities and
+    kinds, and its masses (``frames.m`` where kept, else the start's, none where the frame's
+    kind is PAD)."""
+    from jaxsph.model import State
+
+    f = result.frames
+    kind = result.kind if f.kind is None else f.kind[k]
+    m0 = np.asarray(result.scene.state.m if result.scene is not None else result.state.m)
+    m = f.m[k] if f.m is not None else np.where(kind != result.kind, 0, m0)
+    return State(x=f.x[k], v=f.v[k], rho=f.rho[k], m=np.asarray(m, m0.dtype), kind=np.asarray(kind, np.int32))
+
+
+def body_force_of(sim, state, params, idx, body):
+    """The force of the fluid on a body at one state ``[d]``, as `body_force` defines it:
+    pure and differentiable (``sim``: the scene's `Simulation`, ``idx``: a neighbour list of
+    ``state``'s positions, ``body`` ``[n]``: the body's particles)."""
+    from jaxsph.kinds import FLUID
+
+    full = sim.rhs(state.x, state.v, state.rho, state.m, state.kind, idx, params).acc
+    bare = sim.rhs(state.x, state.v, state.rho, jnp.where(body, 0.0, state.m), state.kind, idx, params).acc
+    fluid = (state.kind == FLUID)[:, None]
+    return -jnp.sum(jnp.where(fluid, state.m[:, None] * (full - bare), 0.0), axis=0)
+
+
+def body_force(scene, result, body, neighbors=None):
+    """The force of the fluid on a body, per frame ``[F, d]`` (N, or N/m in 2D).
+
+    ``body`` ``[n]`` marks the body's (wall) particles. The force is minus the momentum the
+    fluid receives from them: F = −Σ_fluid m_a (a_a − a_a'), with a_a the scene's
+    right-hand side on the frame and a_a' the same without the body's particles (their masses
+    set to 0), so that it holds the pressure and the viscous force of the body's walls as the
+    step applies them (body forces such as gravity cancel). ``neighbors``: the run's
+    `NeighborConfig`. `body_force_of` is the same at one state, for a differentiable loss.
+    """
+    from jaxsph.run.program import make_simulation
+
+    sim = make_simulation(scene, neighbors)
+    body = jax.device_put(np.asarray(body, bool))
+    force = jax.jit(lambda state, params, idx: body_force_of(sim, state, params, idx, body))
+    out = []
+    for k in range(len(result.frames.t)):
+        state, params = sim.prepare(frame_state(result, k), scene.params)
+        out.append(np.asarray(force(state, params, sim.allocate(state.x).idx)))
+    return np.stack(out) if out else np.zeros((0, scene.model.dim))

@@ -23,7 +23,9 @@ __all__ = ["Frames", "Result", "SweepResult", "Trajectory", "decode_status"]
 class Frames:
     """Saved frames as NumPy arrays: t ``[F]``, x ``[F, n, d]``, v ``[F, n, d]``, rho, p ``[F, n]``
     and the particle kinds of each frame, kind ``[F, n]`` (a fluid particle that left the
-    domain is `PAD` from then on; None where a file holds no per-frame kinds). A sweep's
+    domain is `PAD` from then on; None where a file holds no per-frame kinds), and each
+    frame's masses, m ``[F, n]``, where open boundaries move masses between slots (None
+    otherwise: the start's masses, none where a frame's kind is PAD). A sweep's
     carry a leading member axis on x, v, rho, p and kind."""
 
     t: np.ndarray
@@ -32,6 +34,7 @@ class Frames:
     rho: np.ndarray
     p: np.ndarray
     kind: np.ndarray | None = None
+    m: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,6 +46,9 @@ class Result:
       kind: particle kinds ``[n]`` at the start (``frames.kind`` per frame).
       retired: fluid particles retired by each frame ``[F]`` (int; those that left a
         non-periodic domain, `Params.max_retired`).
+      zone_mass: the mass that crossed each open-boundary zone's face by each frame
+        ``[F, Z]`` (`Domain.zones` order; into the domain for an inflow, out of it for an
+        outflow; ``[F, 0]`` without zones).
       status: the decoded `Status`.
       steps: number of steps taken.
       dt: the time step: the fixed step, or for an adaptive run (`Model.time_step`) the mean
@@ -72,6 +78,7 @@ class Result:
     dt_min: float = float("nan")
     dt_max: float = float("nan")
     retired: np.ndarray | None = None
+    zone_mass: np.ndarray | None = None
 
 
 @jax.tree_util.register_dataclass

@@ -42,6 +42,7 @@ from jaxsph.kinds import FLUID, PAD, WALL, kind_block
 from jaxsph.pairs import gather, pair_geometry
 from jaxsph.terms import Context, PairData, model_terms
 from jaxsph.walls import wall_rows as wall_rows_values
+from jaxsph.zones import buffer_mask
 
 __all__ = ["TILE_ABOVE_BYTES", "TILE_SLOTS", "Derivatives", "RowBlocks", "make_rhs", "pair_bytes", "row_blocks",
            "tile_rows"]
@@ -163,6 +164,7 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
     kernel = get_kernel(model.kernel, model.dim)
     terms = model_terms(model)
     wall_rows = rows.wall if rows is not None else None
+    open_domain = bool(getattr(getattr(sp, "domain", None), "zones", ()))
     fluid_rows = rows.fluid if rows is not None and terms.row_block else None
 
     def rhs(x, v, rho, m, kind, idx, params, rho_dt=0.0, v_transport=None) -> Derivatives:
@@ -245,8 +247,10 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
         v_visc = v
         if terms.walls is not None:
             span = wall_rows or every_row
+            # Walls extrapolate from the open boundaries' buffers as from the fluid.
+            kind_w = jnp.where(buffer_mask(kind), FLUID, kind) if open_domain else kind
             with jax.named_scope(f"walls_{model.walls}"):
-                wv = over_rows(lambda d: wall_rows_values(model, d.pairs, d.w, kind, rho, p, v, params,
+                wv = over_rows(lambda d: wall_rows_values(model, d.pairs, d.w, kind_w, rho, p, v, params,
                                                           terms.walls.ghost_velocity, equation), span)
             rho, p, v_visc = place(wv.rho, span, rho), place(wv.p, span, p), place(wv.v_viscous, span, v)
         ctx = ctx.replace(rho=rho, p=p, v_viscous=v_visc)

@@ -22,6 +22,7 @@ class StatusFlag(enum.IntFlag):
     TIMESTEP = 8
     NEIGHBOR_OVERFLOW = 16
     STEP_LIMIT = 32
+    POOL = 64
 
     @property
     def message(self) -> str:
@@ -35,11 +36,13 @@ _MESSAGES = {
     StatusFlag.TIMESTEP: "the time step exceeds the acoustic/viscous/force stability limit",
     StatusFlag.NEIGHBOR_OVERFLOW: "neighbour list overflow (capacity too small)",
     StatusFlag.STEP_LIMIT: "the adaptive time step collapsed: max_steps steps did not reach the frame time",
+    StatusFlag.POOL: "the inflow found no free particle slot (PAD) for a new buffer particle; make the scene "
+                     "with more spare slots",
 }
 
 # Bits that end a run; an overflow only asks the host to grow the list and rerun the chunk.
 FAILURE_MASK = int(StatusFlag.NONFINITE | StatusFlag.DENSITY | StatusFlag.ESCAPE | StatusFlag.TIMESTEP
-                   | StatusFlag.STEP_LIMIT)
+                   | StatusFlag.STEP_LIMIT | StatusFlag.POOL)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,11 +5,11 @@ import jaxsph as js
 
 def test_exported_names_are_pinned():
     assert sorted(js.__all__) == sorted([
-        "ConfigError", "Domain", "FLUID", "Frames", "Model", "NeighborConfig", "PAD", "Params",
+        "ConfigError", "Domain", "FLUID", "Frames", "INFLOW", "Model", "NeighborConfig", "OUTFLOW", "PAD", "Params",
         "Result", "Scene", "SimulationError", "State", "Status", "StatusFlag", "SweepResult",
         "Trajectory", "WALL", "density", "eos", "forces", "interpolate", "io", "kernels", "make_simulation",
         "probes", "rollout", "scenes", "schemes", "simulate", "surface_tension", "sweep", "terms", "timestep",
-        "validate", "viz", "walls",
+        "validate", "viz", "walls", "Zone", "zones",
     ])
     for name in js.__all__:
         assert hasattr(js, name)
@@ -33,5 +33,5 @@ def test_status_messages_are_words():
 
 def test_scenes_of_the_design_brief_exist():
     for name in ("taylor_green", "poiseuille", "couette", "hydrostatic_tank", "lid_driven_cavity", "dam_break",
-                 "droplet", "square_droplet"):
+                 "droplet", "square_droplet", "open_channel", "cylinder_channel"):
         assert callable(getattr(js.scenes, name))

@@ -19,7 +19,12 @@ CASES = [
     ("dam_break", dict(dx=1 / 15, dim=3)), ("dam_break", dict(dx=1 / 9, dim=3, tank_depth=0.37)),
     ("dam_break", dict(dx=1 / 12, column_width=0.9, tank_height=3.1)),
     ("droplet", dict(nx=9)), ("square_droplet", dict(nx=11, half_width=0.95)),
+    ("open_channel", dict(ny=7, length=1.0)), ("open_channel", dict(ny=9, height=0.37, length=0.74)),
+    ("cylinder_channel", dict(ny=20)), ("cylinder_channel", dict(ny=33)),
 ]
+# A circle on a square lattice: the fluid keeps the points 3/4 dx from the cylinder's first
+# ring of wall particles (its surface a quarter spacing nearer), not a whole spacing.
+GAP = {"cylinder_channel": 0.75}
 
 
 def _nearest(a, b, chunk=2048):
@@ -47,5 +52,5 @@ def test_scene_particles_start_inside_and_apart(name, kwargs):
     assert margin.size == 0 or margin.min() >= 0.5 * dx * (1 - 1e-6), "a fluid particle within dx/2 of a face"
     if len(wall):
         gap = _nearest(fluid, wall)
-        assert gap.min() >= 0.999 * dx, f"a fluid particle {gap.min() / dx:.3f} dx from a wall particle"
+        assert gap.min() >= 0.999 * GAP.get(name, 1.0) * dx, f"a fluid particle {gap.min() / dx:.3f} dx from a wall"
     js.validate(scene)

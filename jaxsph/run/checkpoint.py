@@ -53,10 +53,12 @@ def save(path, digest: str, carry, store: FrameStore) -> None:
                 value = getattr(carry_h.nbrs, size)
                 f.attrs[f"nbrs_{size}"] = -1 if value is None else int(value)
             f.create_dataset("frames/t", data=np.asarray(store.t, float))
-            for name in ("x", "v", "rho", "kind"):
+            for name in ("x", "v", "rho", "kind", "m"):
                 f.create_dataset(f"frames/{name}", data=np.stack([np.asarray(getattr(s, name)) for s in states]))
             f.create_dataset("frames/retired", data=np.asarray([int(np.asarray(r[0])) for r in
                                                                 jax.device_get(store.retired)], np.int64))
+            crossed = [np.asarray(c[0], float) for c in jax.device_get(store.crossed)]
+            f.create_dataset("frames/crossed", data=np.stack(crossed) if crossed else np.zeros((0, 0)))
             kept = stack_kept([k[0] for k in store.kept])
             if kept is not None:
                 f.create_dataset("frames/kept", data=kept)
@@ -87,21 +89,20 @@ def _load(path, digest, template, keep):
         leaves = [jax.device_put(np.asarray(f[n][()])) for n in names]
         sizes = {s: int(f.attrs[f"nbrs_{s}"]) for s in _NEIGHBOR_SIZES}
         t = list(f["frames/t"][()])
-        frames = {name: f[f"frames/{name}"][()] for name in ("x", "v", "rho", "kind")}
+        frames = {name: f[f"frames/{name}"][()] for name in ("x", "v", "rho", "kind", "m")}
         retired = f["frames/retired"][()]
+        crossed = f["frames/crossed"][()]
         kept = f["frames/kept"][()] if "frames/kept" in f else None
     carry = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(template), leaves)
     nbrs = dataclasses.replace(carry.nbrs, **{s: (None if v < 0 else v) for s, v in sizes.items()})
     carry = dataclasses.replace(carry, nbrs=nbrs)
-    # A frame's masses follow from its kinds: a particle retired by then has none.
     start = template.state
-    m0, kind0 = np.asarray(start.m), np.asarray(start.kind)
-    states = [[start.replace(**jax.device_put({name: frames[name][k] for name in ("x", "v", "rho", "kind")}),
-                             m=jax.device_put(np.where(frames["kind"][k] != kind0, 0, m0).astype(m0.dtype)))]
+    states = [[start.replace(**jax.device_put({name: frames[name][k] for name in ("x", "v", "rho", "kind", "m")}))]
               for k in range(len(t))]
     kept = [[None if kept is None else kept[k]] for k in range(len(t))]
     return carry, FrameStore(t=[float(a) for a in t], states=states, ok=[np.ones(1, bool)] * len(t), kept=kept,
-                             keep=keep, retired=[[jax.device_put(np.int32(r))] for r in retired])
+                             keep=keep, retired=[[jax.device_put(np.int32(r))] for r in retired],
+                             crossed=[[jax.device_put(np.asarray(c, template.crossed.dtype))] for c in crossed])
 
 
 class Checkpoint:

@@ -194,25 +194,29 @@ def _drive(sim, groups, targets, observers, interrupted):
 class FrameStore:
     """Observer that keeps each frame's states (device arrays), what the scheme keeps of its
     own state for the frame's pressure (``keep(carry)``, `Simulation.kept`; None for WCSPH),
-    the particles retired by then (`Carry.retired`) and which members were ok; with
+    the particles retired by then (`Carry.retired`), the mass through each open-boundary
+    zone's face by then (`Carry.crossed`) and which members were ok; with
     ``keep_all=False`` only the latest frame."""
 
-    def __init__(self, t=(), states=(), ok=(), keep_all: bool = True, kept=None, keep=None, retired=None):
+    def __init__(self, t=(), states=(), ok=(), keep_all: bool = True, kept=None, keep=None, retired=None,
+                 crossed=None):
         self.t = list(t)
         self.states = list(states)
         self.ok = list(ok)
         self.kept = list(kept) if kept is not None else [[None] * len(s) for s in self.states]
         self.retired = list(retired) if retired is not None else [[0] * len(s) for s in self.states]
+        self.crossed = list(crossed) if crossed is not None else [[np.zeros(0)] * len(s) for s in self.states]
         self.keep_all = keep_all
         self.keep = keep or (lambda carry: None)
 
     def frame(self, t, carries, ok):
         if not self.keep_all:
-            self.t, self.states, self.ok, self.kept, self.retired = [], [], [], [], []
+            self.t, self.states, self.ok, self.kept, self.retired, self.crossed = [], [], [], [], [], []
         self.t.append(float(t))
         self.states.append([c.state for c in carries])
         self.kept.append([self.keep(c) for c in carries])
         self.retired.append([c.retired for c in carries])
+        self.crossed.append([c.crossed for c in carries])
         self.ok.append(np.asarray(ok))
 
     def close(self):

@@ -202,7 +202,7 @@ class Simulation:
         has a leading member axis of one group and the carry is the group's, on the mesh.
         """
         nbrs = self.allocate(state.x) if nbrs is None else nbrs
-        blank = blank_carry(self.model, state, nbrs)
+        blank = blank_carry(self.model, state, nbrs, len(self.space.domain.zones))
         if differentiable:
             if self.members is not None:
                 raise ValueError("Simulation.init: differentiable=True is for a simulation of one run")
@@ -247,4 +247,6 @@ def make_simulation(scene, neighbors: NeighborConfig | None = None, *, members: 
     sp = make_space(scene.domain, h * (1 + neighbors.skin), dtype)
     nfn = make_neighbor_fn(sp, h, neighbors.skin * h, neighbors.capacity_multiplier, neighbors.build)
     return Simulation(model=scene.model, space=sp, neighbor_fn=nfn, neighbors=neighbors,
-                      rows=row_blocks(scene.model, scene.state.kind), dtype=dtype, members=members, h=h)
+                      # Kinds change at open boundaries: no row is known to stay fluid or wall.
+                      rows=None if scene.domain.zones else row_blocks(scene.model, scene.state.kind), dtype=dtype,
+                      members=members, h=h)

@@ -84,12 +84,13 @@ class _Writer:
     def __init__(self, writer, sim, params):
         self.writer, self.sim, self.params = writer, sim, params
 
-    def append(self, t, state, kept, retired):
+    def append(self, t, state, kept, retired, crossed):
         self.writer.append(t, state.x, state.v, state.rho, self.sim.pressure(state.rho, kept, self.params),
-                           kind=state.kind, retired=retired)
+                           kind=state.kind, retired=retired, zone_mass=crossed,
+                           m=state.m if self.sim.space.domain.zones else None)
 
     def frame(self, t, carries, ok):
-        self.append(t, carries[0].state, self.sim.kept(carries[0]), carries[0].retired)
+        self.append(t, carries[0].state, self.sim.kept(carries[0]), carries[0].retired, carries[0].crossed)
 
     def close(self):
         pass
@@ -191,8 +192,9 @@ def simulate(
 
                 writer = _Writer(TrajectoryWriter(output, state.kind, state.m, params, model,
                                                   scene.meta.get("name", "")), sim, params)
-                for t, states, kept, retired in zip(store.t, store.states, store.kept, store.retired):
-                    writer.append(t, states[0], kept[0], retired[0])
+                for t, states, kept, retired, crossed in zip(store.t, store.states, store.kept, store.retired,
+                                                             store.crossed):
+                    writer.append(t, states[0], kept[0], retired[0], crossed[0])
                 loop_observers.append(writer)
             if checkpoint is not None:
                 loop_observers.append(checkpoint_lib.Checkpoint(checkpoint, digest, store))
@@ -225,12 +227,15 @@ def simulate(
         rho=rho,
         p=sim.pressure(rho, stack_kept([k[0] for k in store.kept]), params) if host else empty[1],
         kind=np.stack([s.kind for s in host]) if host else np.zeros((0, state.n), np.int32),
+        m=(np.stack([s.m for s in host]) if host else empty[1]) if sim.space.domain.zones else None,
     )
     retired = np.asarray([int(r[0]) for r in jax.device_get(store.retired)], np.int64)
+    zones = len(sim.space.domain.zones)
+    zone_mass = np.asarray([np.asarray(c[0], float) for c in jax.device_get(store.crossed)]).reshape(len(store.crossed), zones)
     result = Result(
         frames=frames, kind=np.asarray(state.kind), status=status, steps=steps, dt=dt, dt_min=dt_min, dt_max=dt_max,
         wall_time=wall, compile_time=timer.total, compile_count=timer.count, neighbor_regrowths=n_regrow,
-        state=carry.state, params=params, scene=scene, retired=retired,
+        state=carry.state, params=params, scene=scene, retired=retired, zone_mass=zone_mass,
     )
     failure = None
     if not status.ok:
@@ -324,7 +329,7 @@ def rollout(
     if state is None:
         state = host_state
     else:  # the row blocks of the given kinds (none where they are traced)
-        sim = dataclasses.replace(sim, rows=row_blocks(sim.model, state.kind))
+        sim = dataclasses.replace(sim, rows=None if sim.space.domain.zones else row_blocks(sim.model, state.kind))
     step = sim.step
     carry = sim.init(state, params, nbrs, differentiable=True)
     limit = carry.limit  # the first carry's status check found it

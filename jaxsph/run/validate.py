@@ -16,7 +16,7 @@ import numpy as np
 from jaxsph.cell_grid import CellGrid
 from jaxsph.errors import ConfigError
 from jaxsph.io import check_writable
-from jaxsph.kinds import FLUID, PAD, WALL
+from jaxsph.kinds import FLUID, KINDS, PAD, WALL
 from jaxsph.neighbors import NeighborConfig, make_space
 
 # The most cells a neighbour grid may have (its cell table holds a row per cell).
@@ -48,6 +48,9 @@ _RANGES = {
     "delta": (0.0, True, None),
     "sigma": (0.0, True, None),
     "max_retired": (0.0, True, 1.0),
+    "u_in": (-math.inf, True, None),
+    "t_ramp": (0.0, True, None),
+    "p_out": (-math.inf, True, None),
 }
 
 _MESSAGES = {
@@ -154,8 +157,18 @@ def _state(state, model, domain) -> None:
     if np.asarray(state.v).dtype != x.dtype:
         raise ConfigError(f"state.v: dtype {np.asarray(state.v).dtype} differs from positions' {x.dtype}")
     kind = np.asarray(state.kind)
-    if kind.dtype.kind not in "iu" or not np.all(np.isin(kind, (FLUID, WALL, PAD))):
-        raise ConfigError(f"state.kind: values must be FLUID=0, WALL=1 or PAD=2, got {np.unique(kind)}")
+    if domain.zones:
+        if kind.dtype.kind not in "iu" or not np.all(np.isin(kind, KINDS)):
+            raise ConfigError(f"state.kind: values must be FLUID=0, WALL=1, PAD=2, INFLOW=3 or OUTFLOW=4, "
+                              f"got {np.unique(kind)}")
+        if model.density == "summation":
+            raise ConfigError("Model.density: open boundaries (Domain.zones) need a continuity density (a summed "
+                              "density would be short in the buffers), got density='summation'")
+        if model.scheme != "wcsph":
+            raise ConfigError(f"Model.scheme: open boundaries (Domain.zones) run with 'wcsph', got {model.scheme!r}")
+    elif kind.dtype.kind not in "iu" or not np.all(np.isin(kind, (FLUID, WALL, PAD))):
+        raise ConfigError(f"state.kind: values must be FLUID=0, WALL=1 or PAD=2 (INFLOW and OUTFLOW need "
+                          f"Domain.zones), got {np.unique(kind)}")
     real = kind != PAD
     if not np.all(np.isfinite(x[real])):
         bad = int(np.argmax(~np.all(np.isfinite(x), axis=1) & real))
@@ -232,12 +245,13 @@ def validate(scene, t_end=None, n_frames=None, neighbors: NeighborConfig | None 
         raise ConfigError(
             f"state.x: fluid particle {bad} at {x[bad]} lies outside the domain [{domain.lower}, {domain.upper}]"
         )
-    beyond = ((x < lower - cutoff) | (x > upper + cutoff)) & closed & real[:, None]
+    reach = cutoff + domain.reach
+    beyond = ((x < lower - reach) | (x > upper + reach)) & closed & real[:, None]
     if np.any(beyond):
         bad = int(np.argmax(np.any(beyond, axis=1)))
         raise ConfigError(
             f"state.x: particle {bad} at {x[bad]} lies more than the neighbour cut-off h·(1 + skin) = "
-            f"{cutoff:.4g} outside the domain [{domain.lower}, {domain.upper}]; wall layers must lie "
+            f"{cutoff:.4g} (plus the zones' reach, {domain.reach:.4g}) outside the domain [{domain.lower}, {domain.upper}]; wall layers must lie "
             "within it (lower the number of layers or raise h or the skin)"
         )
     for axis, periodic in enumerate(domain.periodic):

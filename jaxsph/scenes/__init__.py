@@ -25,6 +25,7 @@ from jaxsph.scenes.free_surface import (
     martin_moyce_front,
     martin_moyce_reference_path,
 )
+from jaxsph.scenes.open_flows import SCHAEFER_TUREK, cylinder_channel, open_channel
 from jaxsph.scenes.taylor_green import (
     taylor_green,
     taylor_green_pressure,
@@ -33,9 +34,11 @@ from jaxsph.scenes.taylor_green import (
 )
 
 __all__ = [
+    "SCHAEFER_TUREK",
     "circularity",
     "couette",
     "couette_velocity",
+    "cylinder_channel",
     "dam_break",
     "deformation",
     "droplet",
@@ -46,6 +49,7 @@ __all__ = [
     "lid_driven_cavity",
     "martin_moyce_front",
     "martin_moyce_reference_path",
+    "open_channel",
     "oscillation_period",
     "poiseuille",
     "poiseuille_reference_path",

@@ -1,0 +1,102 @@
+"""Schäfer & Turek's cylinder in a channel, case 2D-1 (Re = 20): c_D, c_L and Δp against the reference.
+
+    python experiments/cylinder_channel.py                  # ny = 41 and 62 to t = 8 s (about 15 minutes)
+    python experiments/cylinder_channel.py --ny 41 --t-end 4
+
+`js.scenes.cylinder_channel` (D = 0.1 at (0.2, 0.2) in a channel 2.2 × 0.41, parabolic inflow
+of U_max = 0.3, ν = 1e-3, ρ = 1; WCSPH with continuity density and δ-SPH, δ⁺ shifting, Morris
+viscosity, no-slip walls, an inflow zone and an outflow zone) runs from the channel's
+parabolic profile, with a frame every 0.05 s. c_D and c_L per frame come from the force of
+the fluid on the cylinder's wall particles (``meta["drag_lift"]``, `js.probes.body_force`),
+Δp from the Shepard-interpolated pressure at the cylinder's front and back points
+(``meta["pressure_difference"]``). The mean and standard deviation over the second half of
+the run are compared with Schäfer & Turek (1996): c_D = 5.5795, c_L = 0.010619,
+Δp = 0.11752.
+
+Writes experiments/results/cylinder_channel.{csv,png} (the summary per resolution; c_D(t),
+c_L(t) and Δp(t)) and prints the summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+import jaxsph as js
+from jaxsph.io import atomic_path
+
+RESULTS = os.path.join(os.path.dirname(__file__), "results")
+
+
+def run(ny: int, t_end: float):
+    """One resolution: ``(row, t, c_D, c_L, Δp)`` with the summary row over t >= t_end/2."""
+    scene = js.scenes.cylinder_channel(ny)
+    start = time.perf_counter()
+    res = js.simulate(scene, t_end, n_frames=int(round(t_end / 0.05)) + 1, throw=False)
+    wall = time.perf_counter() - start
+    c_d, c_l = scene.meta["drag_lift"](res)
+    dp = scene.meta["pressure_difference"](res)
+    t = np.asarray(res.frames.t)
+    late = t >= 0.5 * t_end
+    ref = scene.meta["reference"]
+    window = t[late][-1] - t[late][0]
+    flux = (res.zone_mass[late][-1] - res.zone_mass[late][0]) / window
+    row = dict(
+        ny=ny, d_over_dx=scene.meta["diameter"] / scene.meta["dx"], particles=scene.state.n, steps=res.steps,
+        wall_s=round(wall, 1), status=res.status.message, retired=int(res.retired[-1]),
+        c_d_mean=float(c_d[late].mean()), c_d_std=float(c_d[late].std()),
+        c_d_error=float(c_d[late].mean() / ref["c_d"] - 1.0), c_l_mean=float(c_l[late].mean()),
+        c_l_std=float(c_l[late].std()), dp_mean=float(dp[late].mean()), dp_std=float(dp[late].std()),
+        dp_error=float(dp[late].mean() / ref["delta_p"] - 1.0), mass_flux_in=float(flux[0]), mass_flux_out=float(flux[1]),
+    )
+    return row, t, c_d, c_l, dp
+
+
+def write_figure(path, series, reference):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for ny, (t, c_d, c_l, dp) in series.items():
+        for ax, values in zip(axes, (c_d, c_l, dp)):
+            ax.plot(t, values, lw=0.8, label=f"ny = {ny} (D/dx = {0.1 * ny / 0.41:.0f})")
+    for ax, key, name in zip(axes, ("c_d", "c_l", "delta_p"), ("$c_D$", "$c_L$", r"$\Delta p$ (Pa)")):
+        ax.axhline(reference[key], color="k", ls="--", lw=1, label="Schäfer & Turek")
+        ax.set_ylabel(name)
+    axes[0].set_ylim(0, 12)
+    axes[1].set_ylim(-3, 3)
+    axes[2].set_ylim(-0.2, 0.5)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("t (s)")
+    axes[0].set_title("Cylinder in a channel, Schäfer & Turek 2D-1 (Re = 20)")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ny", type=int, nargs="+", default=[41, 62])
+    parser.add_argument("--t-end", type=float, default=8.0)
+    parser.add_argument("--out", default=RESULTS)
+    args = parser.parse_args(argv)
+    os.makedirs(args.out, exist_ok=True)
+    rows, series = [], {}
+    for ny in args.ny:
+        row, t, c_d, c_l, dp = run(ny, args.t_end)
+        rows.append(row)
+        series[ny] = (t, c_d, c_l, dp)
+        print(", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in row.items()),
+              flush=True)
+    js.io.write_rows(os.path.join(args.out, "cylinder_channel.csv"), rows)
+    write_figure(os.path.join(args.out, "cylinder_channel.png"), series, js.scenes.SCHAEFER_TUREK["2D-1"])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,201 @@
+"""Open boundaries (`jaxsph.zones`): inflow and outflow buffers, free slots, the mass through
+each face, the force on a body, and the scenes built on them."""
+
+import numpy as np
+import pytest
+
+import jaxsph as js
+from jaxsph.kinds import FLUID, INFLOW, OUTFLOW, PAD, WALL
+
+
+@pytest.fixture(scope="module")
+def channel():
+    """An open Poiseuille channel (ny = 10, L = 2H) run from its steady solution for 2 s."""
+    scene = js.scenes.open_channel(10)
+    return scene, js.simulate(scene, 2.0, n_frames=9)
+
+
+def test_open_channel_keeps_its_poiseuille_flow(channel):
+    scene, res = channel
+    assert res.status.ok
+    u_max, dx = scene.meta["u_max"], scene.meta["dx"]
+    late = range(4, len(res.frames.t))  # t >= 1 s, after the start's transient
+    profiles = []
+    for k in late:
+        fluid = res.frames.kind[k] == FLUID
+        x, v = res.frames.x[k][fluid], res.frames.v[k][fluid]
+        error = v[:, 0] - scene.meta["exact_velocity"](x[:, 1])
+        # Frame by frame the channel rings as a quarter-wave resonator (a velocity inlet, a
+        # pressure outlet) by a few per cent of u_max about the steady flow.
+        assert np.sqrt(np.mean(error**2)) < 0.04 * u_max
+        assert np.sqrt(np.mean(v[:, 1] ** 2)) < 0.02 * u_max
+        lanes = np.floor(x[:, 1] / dx).astype(int)
+        profiles.append([error[lanes == j].mean() for j in range(10)])
+        # Every fluid particle inside the channel.
+        assert np.all((x >= 0.0) & (x <= np.asarray(scene.domain.upper)))
+    # Over the frames the profile is Poiseuille's, lane by lane.
+    assert np.max(np.abs(np.mean(profiles, axis=0))) < 0.015 * u_max
+
+
+def test_mass_in_the_channel_changes_by_what_crossed_its_faces(channel):
+    scene, res = channel
+    kinds, masses = res.frames.kind, res.frames.m
+    fluid_mass = np.array([masses[k][kinds[k] == FLUID].sum() for k in range(len(res.frames.t))])
+    inflow, outflow = res.zone_mass[:, 0], res.zone_mass[:, 1]
+    assert np.allclose(fluid_mass - fluid_mass[0], inflow - outflow, rtol=0, atol=1e-6 * fluid_mass[0])
+    assert np.all(res.retired == 0)
+    # Over the last second the flux through each face is the inflow's, ρ U_mean H.
+    window = res.frames.t[-1] - res.frames.t[4]
+    for through in (inflow, outflow):
+        assert (through[-1] - through[4]) / window == pytest.approx(scene.meta["mass_flux"], rel=0.05)
+
+
+def test_buffers_hold_what_they_prescribe(channel):
+    scene, res = channel
+    for k in range(len(res.frames.t)):
+        kind, x, v = res.frames.kind[k], res.frames.x[k], res.frames.v[k]
+        inflow, outflow = kind == INFLOW, kind == OUTFLOW
+        # The inflow's parabolic profile, pointing into the channel, at every buffer particle.
+        assert np.allclose(v[inflow, 0], scene.meta["exact_velocity"](x[inflow, 1]), rtol=0, atol=1e-6)
+        assert np.all(v[inflow, 1] == 0)
+        assert np.all(x[inflow, 0] < 0) and np.all(x[outflow, 0] > scene.meta["length"])
+        # The outflow's pressure, p_out = 0.
+        assert np.all(res.frames.p[k][outflow] == 0)
+        # The buffers stay full enough: every inflow lane holds at least its support's depth.
+        lanes = np.floor(x[inflow, 1] / scene.meta["dx"]).astype(int)
+        assert len(np.unique(lanes)) == 10
+        for lane in range(10):
+            assert x[inflow, 0][lanes == lane].min() <= -scene.params.h
+
+
+def test_free_slots_are_parked_apart(channel):
+    scene, res = channel
+    x = res.frames.x[-1][res.frames.kind[-1] == PAD]
+    assert len(x) > 0
+    gaps = np.linalg.norm(x[:, None, :] - x[None, :, :], axis=-1) + np.eye(len(x))
+    assert gaps.min() > 0.5 * scene.meta["dx"]
+
+
+def test_outputs_keep_the_zone_mass_and_the_frames_masses(channel, tmp_path):
+    scene, res = channel
+    path = tmp_path / "channel.h5"
+    js.io.save_result(path, res)
+    back = js.io.load_result(path)
+    assert np.array_equal(back.zone_mass, res.zone_mass)
+    assert np.array_equal(back.frames.m, res.frames.m)
+    assert np.array_equal(back.state.m, res.frames.m[-1])
+
+
+def test_a_pool_that_runs_dry_stops_the_run():
+    # Started from rest almost at once, the soft fluid (Mach 0.3) takes in more than the 6
+    # slots of one parking row before the outflow drains.
+    scene = js.scenes.open_channel(6, t_ramp=0.05, mach=0.3, spare=1)
+    with pytest.raises(js.SimulationError, match="no free particle slot"):
+        js.simulate(scene, 1.0, n_frames=3)
+
+
+def test_body_force_is_archimedes_buoyancy():
+    """A block of wall particles in a tank at rest: the fluid pushes it up by ρ g V."""
+    scene = js.scenes.hydrostatic_tank(20)
+    x, kind = np.asarray(scene.state.x), np.asarray(scene.state.kind).copy()
+    block = (kind == FLUID) & (np.abs(x[:, 0] - 0.5) < 0.1) & (np.abs(x[:, 1] - 0.4) < 0.1)
+    kind[block] = WALL
+    scene = scene.replace(state=scene.state.replace(kind=kind))
+    res = js.simulate(scene, 0.01, n_frames=2)
+    force = js.probes.body_force(scene, res, block)
+    buoyancy = scene.params.rho0 * 9.81 * block.sum() * scene.meta["dx"] ** 2
+    assert force[0, 1] == pytest.approx(buoyancy, rel=2e-3)
+    assert abs(force[0, 0]) < 1e-4 * buoyancy
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: js.Zone("sideways", 0, 0, 0.1, 0.01), "Zone.kind"),
+    (lambda: js.Zone("inflow", 0, 2, 0.1, 0.01), "Zone.side"),
+    (lambda: js.Zone("inflow", 0, 0, -0.1, 0.01), "Zone.depth"),
+    (lambda: js.Zone("inflow", 0, 0, 0.1, 0.01, profile="cubic"), "Zone.profile"),
+    (lambda: js.Zone("outflow", 0, 1, 0.1, 0.01, profile="parabolic"), "Zone.profile"),
+    (lambda: js.Domain((0, 0), (1, 1), (True, False), zones=(js.Zone("inflow", 0, 0, 0.1, 0.1),)), "periodic"),
+    (lambda: js.Domain((0, 0), (1, 1), (False, False), zones=(js.Zone("inflow", 0, 0, 0.1, 0.3),)), "whole number"),
+    (lambda: js.Domain((0, 0), (1, 1), (False, False), zones=(js.Zone("inflow", 0, 0, 0.1, 0.1),
+                                                               js.Zone("outflow", 0, 0, 0.1, 0.1))), "second zone"),
+    (lambda: js.Domain((0, 0), (1, 1), (False, False), zones=("inflow",)), "Zone"),
+    (lambda: js.scenes.open_channel(10, length=2.05), "whole number of spacings"),
+    (lambda: js.scenes.cylinder_channel(20, case="3D-1"), "case"),
+])
+def test_bad_zones_are_refused(make, match):
+    with pytest.raises(js.ConfigError, match=match):
+        make()
+
+
+def test_zones_need_a_continuity_density_and_kinds_need_zones(channel):
+    scene, _ = channel
+    with pytest.raises(js.ConfigError, match="continuity density"):
+        js.validate(scene.replace(model=scene.model.replace(density="summation", density_diffusion=False)))
+    closed = js.Domain(scene.domain.lower, scene.domain.upper, scene.domain.periodic)
+    with pytest.raises(js.ConfigError, match="INFLOW and OUTFLOW need"):
+        js.validate(scene.replace(domain=closed))
+    with pytest.raises(js.ConfigError, match="Params.t_ramp"):
+        js.validate(scene.replace(params=scene.params.replace(t_ramp=-1.0)))
+
+
+def test_the_command_line_runs_the_open_channel_and_names_what_crossed(tmp_path, capsys):
+    from jaxsph.cli import main
+
+    code = main(["run", "open_channel", "--t-end", "0.1", "--frames", "2", "--set", "ny=6", "--no-render",
+                 "--no-files", "--out", str(tmp_path / "run")])
+    assert code == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert line.startswith("open_channel: ok") and "mass through the zones' faces inflow" in line
+    back = js.io.load_result(tmp_path / "run" / "trajectory.h5")
+    assert back.zone_mass.shape == (2, 2) and back.zone_mass[-1, 0] > 0
+
+
+@pytest.mark.slow
+def test_drag_gradient_with_respect_to_the_inflow_speed_matches_central_differences():
+    """d F_x / d u_in through `rollout` (20 fixed steps, the lanes refilled and particles
+    crossing the inflow face on the way) against central differences, in float64."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsph.integrators import update_neighbors
+
+    scene = js.scenes.cylinder_channel(12, dtype=np.float64)
+    sim = js.make_simulation(scene)
+    state, params = sim.prepare(scene.state, scene.params)
+    nbrs = sim.allocate(state.x, extra_capacity=8)
+    update = update_neighbors(sim.space)
+    body = jnp.asarray(scene.meta["body"])
+    dt = 0.5 * float(sim.init(state, params).limit)
+
+    def drag(u):
+        run = scene.params.replace(u_in=u, dt=dt)
+        final = js.rollout(scene, run, n_steps=20, save_every=20, validate=False).final
+        return js.probes.body_force_of(sim, final, run.astype(np.float64), update(nbrs, final.x).idx, body)[0]
+
+    u, eps = 0.3, 1e-4
+    grad = jax.grad(drag)(u)
+    central = (drag(u + eps) - drag(u - eps)) / (2 * eps)
+    assert float(grad) == pytest.approx(float(central), rel=1e-6)
+    assert float(grad) > 0  # a faster inflow pushes harder
+
+
+@pytest.mark.slow
+def test_cylinder_in_a_channel_meets_schaefer_turek_2d1():
+    """Re = 20 at D/dx = 10 (ny = 41) to t = 4 s, a frame every 0.05 s: the mean over
+    2 <= t <= 4 s of c_D within 5 % of 5.5795 and Δp within 10 % of 0.11752, and the lift
+    near nought (0.0106; frame by frame WCSPH's c_L scatters by about ±0.7, so the mean of
+    41 frames is good to about ±0.15); the inflow's mass flux ρ U_mean H = 0.082 through both
+    faces; no particle lost."""
+    scene = js.scenes.cylinder_channel(41)
+    res = js.simulate(scene, 4.0, n_frames=81)
+    assert res.status.ok and res.retired[-1] == 0
+    late = res.frames.t >= 2.0
+    c_d, c_l = (a[late].mean() for a in scene.meta["drag_lift"](res))
+    dp = scene.meta["pressure_difference"](res)[late].mean()
+    ref = scene.meta["reference"]
+    assert c_d == pytest.approx(ref["c_d"], rel=0.05)
+    assert abs(c_l - ref["c_l"]) < 0.25
+    assert dp == pytest.approx(ref["delta_p"], rel=0.10)
+    k = np.flatnonzero(late)[0]
+    flux = (res.zone_mass[-1] - res.zone_mass[k]) / (res.frames.t[-1] - res.frames.t[k])
+    assert flux == pytest.approx([0.082, 0.082], rel=0.03)
