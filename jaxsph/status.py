@@ -36,8 +36,8 @@ _MESSAGES = {
     StatusFlag.TIMESTEP: "the time step exceeds the acoustic/viscous/force stability limit",
     StatusFlag.NEIGHBOR_OVERFLOW: "neighbour list overflow (capacity too small)",
     StatusFlag.STEP_LIMIT: "the adaptive time step collapsed: max_steps steps did not reach the frame time",
-    StatusFlag.POOL: "the inflow found no free particle slot (PAD) for a new buffer particle; make the scene "
-                     "with more spare slots",
+    StatusFlag.POOL: "the inflow found no free particle slot (PAD) for a new buffer particle, or the buffers "
+                     "hold more particles than the zone step reads; make the scene with more spare slots",
 }
 
 # Bits that end a run; an overflow only asks the host to grow the list and rerun the chunk.

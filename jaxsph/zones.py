@@ -11,15 +11,15 @@ layers deep (at least the support radius plus two spacings), on the fluid's latt
   the face sees no pressure gradient from the buffer; a deeper particle averages over the
   fluid and its buffer's particles nearer the face, so the values reach the whole buffer).
   A buffer particle that crosses the face becomes fluid; a fluid particle that flows back
-  across it rejoins the buffer. The buffer moves in rigid lanes (one per transverse lattice position); a lane
-  whose last particle is a spacing or more from the buffer's back gets a new particle one
-  spacing behind it, in a free slot (`kinds.PAD`).
+  across it rejoins the buffer. The buffer moves in rigid lanes (one per transverse lattice
+  position); a lane whose last particle is a spacing or more from the buffer's back gets a
+  new particle one spacing behind it, in a free slot (`kinds.PAD`).
 - **outflow** (`kinds.OUTFLOW`): the pressure is prescribed (``Params.p_out``: the density
   of that pressure under the Model's EOS) and the velocity extrapolated from the fluid (the
   Shepard average of the fluid neighbours' and its buffer's nearer particles' velocities;
-  a particle with neither keeps its own). A
-  fluid particle that crosses the face joins the buffer, a buffer particle that comes back
-  rejoins the fluid, and one that leaves the buffer's back frees its slot.
+  a particle with neither keeps its own). A fluid particle that crosses the face joins the
+  buffer, a buffer particle that comes back rejoins the fluid, and one that leaves the
+  buffer's back frees its slot.
 
 Only fluid particles are integrated by the scheme; the zone step (`make_zone_step`, after the
 scheme's step) drifts the buffers with their own velocities, sets their values and moves
@@ -30,7 +30,8 @@ particles before the face until a gap of 2). At the same event the free slots ar
 lattice behind the zone with ``park_rows`` > 0, so that they never pile up. The mass that
 crossed each zone's face (into the domain for an inflow, out of it for an outflow) is summed
 in the carry (`integrators.Carry.crossed`, per frame `Result.zone_mass`). A refill that finds
-no free slot sets `StatusFlag.POOL`.
+no free slot, or buffers of more particles than the zone step reads (`buffer_rows`), set
+`StatusFlag.POOL`.
 """
 
 from __future__ import annotations
@@ -211,21 +212,87 @@ def park_positions(zone: Zone, rank, domain, dtype, xp=jnp):
     return xp.stack([xp.asarray(columns[b], dtype) for b in range(domain.dim)], axis=1)
 
 
+def buffer_rows(zones, domain) -> int:
+    """The rows the zone step's Shepard pass reads (static): every inflow buffer particle
+    (whole lanes of depth/spacing + 2 particles) and three times as many outflow buffer
+    particles (fluid that crowds into the outflow). More buffer particles than this set
+    `StatusFlag.POOL`."""
+    rows = 0
+    for z in zones:
+        lanes = 1
+        for b in _transverse(z, domain):
+            lanes *= int(round((domain.upper[b] - domain.lower[b]) / z.spacing))
+        rows += lanes * (int(np.ceil(z.depth / z.spacing)) + 2) * (1 if z.kind == "inflow" else 3)
+    return rows
+
+
 def make_zone_step(model, sp, kernel, equation):
     """``zone_step(state, idx, crossed, params, t, dt) -> (state, crossed, dry)`` for the
     zones of ``sp.domain`` (None without zones), run after the scheme's step to the time
     ``t`` = t_n + dt: it drifts the buffers, sets their values, moves particles between kinds
     and refills the inflow lanes (see the module docstring). ``idx`` is the neighbour list of
     the new positions; ``crossed`` ``[Z]`` the mass through each zone's face so far; ``dry`` is
-    True when a refill found no free slot. ``kernel``: the Model's `kernels.Kernel`;
-    ``equation``: its `eos.Equation` (an outflow's density from ``Params.p_out``)."""
-    from jaxsph.pairs import gather, gather_vector, pair_geometry
+    True when a refill found no free slot, or the buffers hold more particles than
+    `buffer_rows`. ``kernel``: the Model's `kernels.Kernel`; ``equation``: its `eos.Equation`
+    (an outflow's density from ``Params.p_out``).
+
+    The Shepard pass reads the buffer's rows only (gathered, at most `buffer_rows` of them),
+    and the refill, with its search for free slots, runs only at a refill event."""
+    from jaxsph.pairs import clamped, gather, gather_vector
 
     domain = sp.domain
     zones = domain.zones
     if not zones:
         return None
     parking = next((z for z in zones if z.park_rows > 0), None)
+
+    def shepard(x, v, rho, kind, depth, idx, h):
+        """Over the buffer's rows: the Shepard averages of ρ and v over the fluid neighbours
+        and the same buffer's neighbours nearer the face, and whether a row has any."""
+        n = x.shape[0]
+        cap = min(buffer_rows(zones, domain), n)
+        rows = jnp.nonzero(buffer_mask(kind), size=cap, fill_value=n)[0]
+        real = rows < n
+        at = clamped(rows, n)
+        idx_rows = jnp.where(real[:, None], idx[at], n)
+        dx = sp.pair_displacement(x, idx_rows, x[at])
+        r2 = dx.dot(dx)
+        in_list = idx_rows < n
+        near = in_list & (r2 < h * h)
+        r = jnp.sqrt(jnp.where(near, r2, h * h))
+        nearer = (gather(depth, idx_rows) < depth[at][:, None]) & (gather(kind, idx_rows) == kind[at][:, None])
+        w = jnp.where(near, kernel.w(r, h), 0.0) * (gather(kind == FLUID, idx_rows) | nearer)
+        sum_w = jnp.sum(w, axis=1)
+        seen = sum_w > 0
+        inv = jnp.where(seen, 1.0 / jnp.where(seen, sum_w, 1.0), 0.0)
+        rho_f = jnp.sum(w * gather(rho, idx_rows), axis=1) * inv
+        v_f = (gather_vector(v, idx_rows) * w).sum() * inv[:, None]
+        place = jnp.where(real, rows, n)  # rows past the buffer's particles are dropped
+        seen_all = jnp.zeros(n, bool).at[place].set(seen, mode="drop")
+        rho_all = rho.at[place].set(rho_f, mode="drop")
+        v_all = v.at[place].set(v_f, mode="drop")
+        overflow = jnp.sum(buffer_mask(kind), dtype=jnp.int32) > cap
+        return rho_all, v_all, seen_all, overflow
+
+    def refill(x, v, rho, m, kind, spawn, shift):
+        """The event: each lane's new particle into a free slot; the other free slots parked."""
+        n = x.shape[0]
+        free = kind == PAD
+        slots = jnp.nonzero(free, size=n, fill_value=n)[0]
+        rank = jnp.cumsum(spawn.astype(jnp.int32)) - 1
+        n_free = jnp.sum(free, dtype=jnp.int32)
+        dry = jnp.sum(spawn, dtype=jnp.int32) > n_free
+        target = jnp.where(spawn & (rank < n_free), slots[jnp.clip(rank, 0, n - 1)], n)
+        x = x.at[target].set(x + shift, mode="drop")
+        v = v.at[target].set(v, mode="drop")
+        rho = rho.at[target].set(rho, mode="drop")
+        m = m.at[target].set(m, mode="drop")
+        kind = kind.at[target].set(INFLOW, mode="drop")
+        if parking is not None:
+            free = kind == PAD
+            park = park_positions(parking, jnp.cumsum(free.astype(jnp.int32)) - 1, domain, x.dtype)
+            x = jnp.where(free[:, None], park, x)
+        return x, v, rho, m, kind, dry
 
     def zone_step(state, idx, crossed, params, t, dt):
         x, v, rho, m, kind = state.x, state.v, state.rho, state.m, state.kind
@@ -244,17 +311,10 @@ def make_zone_step(model, sp, kernel, equation):
         # Shepard averages at the drifted positions over the fluid neighbours and the
         # neighbours of the particle's own buffer nearer the face, so that the values the
         # fluid gives the buffer's first layers are carried on to the deeper ones.
-        pairs = pair_geometry(sp, x, idx, params.h)
         depth = jnp.full(x.shape[0], jnp.inf, dtype)
-        for z, own, d in zip(zones, member, depths):
+        for z, own in zip(zones, member):
             depth = jnp.where(own, depth_behind(z, x, domain), depth)
-        nearer = (gather(depth, idx) < depth[:, None]) & (gather(kind, idx) == kind[:, None])
-        w = jnp.where(pairs.mask, kernel.w(pairs.r, params.h), 0.0) * (gather(kind == FLUID, idx) | nearer)
-        sum_w = jnp.sum(w, axis=1)
-        seen = sum_w > 0
-        inv = jnp.where(seen, 1.0 / jnp.where(seen, sum_w, 1.0), 0.0)
-        rho_f = jnp.sum(w * gather(rho, idx), axis=1) * inv
-        v_f = (gather_vector(v, idx) * w).sum() * inv[:, None]
+        rho_f, v_f, seen, overflow = shepard(x, v, rho, kind, depth, idx, params.h)
         rho_out = equation.density(params.p_out + jnp.zeros((), dtype), params)
         for z, own in zip(zones, member):
             if z.kind == "inflow":
@@ -303,23 +363,10 @@ def make_zone_step(model, sp, kernel, equation):
             last = own & (d == back[lane]) & needs[lane]
             spawn = spawn | last
             shift = shift.at[:, z.axis].set(jnp.where(last, -z.direction * z.spacing, shift[:, z.axis]))
-        spawn = spawn & event
-        n = x.shape[0]
-        free = kind == PAD
-        slots = jnp.nonzero(free, size=n, fill_value=n)[0]
-        rank = jnp.cumsum(spawn.astype(jnp.int32)) - 1
-        n_free = jnp.sum(free, dtype=jnp.int32)
-        dry = jnp.sum(spawn, dtype=jnp.int32) > n_free
-        target = jnp.where(spawn & (rank < n_free), slots[jnp.clip(rank, 0, n - 1)], n)
-        x = x.at[target].set(x + shift, mode="drop")
-        v = v.at[target].set(v, mode="drop")
-        rho = rho.at[target].set(rho, mode="drop")
-        m = m.at[target].set(m, mode="drop")
-        kind = kind.at[target].set(INFLOW, mode="drop")
-        if parking is not None:
-            free = kind == PAD
-            park = park_positions(parking, jnp.cumsum(free.astype(jnp.int32)) - 1, domain, dtype)
-            x = jnp.where((free & event)[:, None], park, x)
+        x, v, rho, m, kind, dry = jax.lax.cond(
+            event, refill, lambda x, v, rho, m, kind, spawn, shift: (x, v, rho, m, kind, jnp.zeros((), bool)),
+            x, v, rho, m, kind, spawn, shift)
+        dry = dry | overflow
         return state.replace(x=x, v=v, rho=rho, m=m, kind=kind), crossed, dry
 
     return zone_step
