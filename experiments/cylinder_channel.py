@@ -2,6 +2,7 @@
 
     python experiments/cylinder_channel.py                  # ny = 41 and 62 to t = 8 s (about 15 minutes)
     python experiments/cylinder_channel.py --ny 41 --t-end 4
+    python experiments/cylinder_channel.py --re-sweep       # c_D(Re), Re = 10, 20, 40 in one sweep (about 8 minutes)
 
 `js.scenes.cylinder_channel` (D = 0.1 at (0.2, 0.2) in a channel 2.2 × 0.41, parabolic inflow
 of U_max = 0.3, ν = 1e-3, ρ = 1; WCSPH with continuity density and δ-SPH, δ⁺ shifting, Morris
@@ -14,7 +15,10 @@ the run are compared with Schäfer & Turek (1996): c_D = 5.5795, c_L = 0.010619,
 Δp = 0.11752.
 
 Writes experiments/results/cylinder_channel.{csv,png} (the summary per resolution; c_D(t),
-c_L(t) and Δp(t)) and prints the summary.
+c_L(t) and Δp(t)) and prints the summary. ``--re-sweep`` runs ν = 2e-3, 1e-3, 5e-4 (Re = 10,
+20, 40) at ny = 41 to t = 4 s as one `js.sweep` (one compiled program, each member its own
+dt) and writes experiments/results/cylinder_channel_re.{csv,png}: the mean c_D over
+2–4 s of each member (``meta["drag_lift"](sweep, member=b)``, with the member's own ν).
 """
 
 from __future__ import annotations
@@ -80,13 +84,53 @@ def write_figure(path, series, reference):
     plt.close(fig)
 
 
+def re_sweep(out, ny=41, t_end=4.0, nus=(2e-3, 1e-3, 5e-4)):
+    """c_D(Re) from one sweep over ν; writes cylinder_channel_re.{csv,png}."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scene = js.scenes.cylinder_channel(ny)
+    start = time.perf_counter()
+    sw = js.sweep(scene, t_end=t_end, n_frames=int(round(t_end / 0.05)) + 1, nu=list(nus))
+    wall = time.perf_counter() - start
+    late = np.asarray(sw.frames.t) >= 0.5 * t_end
+    rows = []
+    for b, nu in enumerate(nus):
+        c_d, c_l = scene.meta["drag_lift"](sw, member=b)
+        rows.append(dict(nu=nu, reynolds=scene.meta["u_mean"] * scene.meta["diameter"] / nu, status=sw.status[b].message,
+                         steps=int(sw.steps[b]), c_d_mean=float(c_d[late].mean()), c_d_std=float(c_d[late].std()),
+                         c_l_mean=float(c_l[late].mean()), sweep_wall_s=round(wall, 1)))
+        print(", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in rows[-1].items()),
+              flush=True)
+    js.io.write_rows(os.path.join(out, "cylinder_channel_re.csv"), rows)
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.errorbar([r["reynolds"] for r in rows], [r["c_d_mean"] for r in rows], [r["c_d_std"] for r in rows],
+                marker="o", capsize=3, label=f"jaxsph, one sweep, D/dx = {0.1 * ny / 0.41:.0f} (bars: frame scatter)")
+    ref = js.scenes.SCHAEFER_TUREK["2D-1"]
+    ax.plot([ref["reynolds"]], [ref["c_d"]], "k*", ms=10, label="Schäfer & Turek 2D-1")
+    ax.set_xscale("log")
+    ax.set_xlabel("Re = U_mean D / ν")
+    ax.set_ylabel("$c_D$")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(os.path.join(out, "cylinder_channel_re.png")) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ny", type=int, nargs="+", default=[41, 62])
     parser.add_argument("--t-end", type=float, default=8.0)
     parser.add_argument("--out", default=RESULTS)
+    parser.add_argument("--re-sweep", action="store_true", help="c_D(Re) from one sweep over ν instead")
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
+    if args.re_sweep:
+        re_sweep(args.out)
+        return
     rows, series = [], {}
     for ny in args.ny:
         row, t, c_d, c_l, dp = run(ny, args.t_end)

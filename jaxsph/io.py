@@ -266,13 +266,14 @@ class SweepWriter:
     The file is made under a temporary name beside ``path`` with every dataset at its full
     size (``x, v [B, F, n, d]``, ``rho, p, frame_kind [B, F, n]``, ``valid, retired [B, F]``
     and per member ``status``, ``fail_step``, ``fail_time``, ``fail_particle``, ``steps``,
-    ``dt``, ``dt_min``, ``dt_max``), and `write` fills the rows of a batch of members as the
+    ``dt``, ``dt_min``, ``dt_max``; with ``zones`` > 0 also ``frame_m [B, F, n]`` and
+    ``zone_mass [B, F, Z]``), and `write` fills the rows of a batch of members as the
     sweep finishes it (flushed each time), so the sweep holds no more than one batch in memory.
     `close` writes the run's attributes and renames the file onto ``path``; a crash leaves
     ``path`` as it was. `load_sweep` reads it back as a `SweepResult`.
     """
 
-    def __init__(self, path, count, t, n, dim, dtype, kind, m, params, model, scene_name: str = ""):
+    def __init__(self, path, count, t, n, dim, dtype, kind, m, params, model, scene_name: str = "", zones: int = 0):
         h5py = _h5py()
         self._path = os.fspath(path)
         self._ctx = atomic_path(self._path)
@@ -292,6 +293,9 @@ class SweepWriter:
         f["frame_kind"].attrs["legend"] = json.dumps(KIND_LEGEND)
         for name, of in SWEEP_MEMBER_FIELDS.items():
             f.create_dataset(name, shape=(count, frames) if name in ("valid", "retired") else (count,), dtype=of)
+        if zones:  # open boundaries: each frame's masses and the mass through each zone's face
+            f.create_dataset("frame_m", shape=(count, frames, n), dtype=dtype, chunks=(1, 1, n))
+            f.create_dataset("zone_mass", shape=(count, frames, zones), dtype=np.float64)
         _write_params(f.create_group("params"), params)
         f.attrs.update(model=model_to_json(model), scene=scene_name, jaxsph_version=_version(),
                        kind_legend=json.dumps(KIND_LEGEND), units=json.dumps(UNITS), members=int(count))
@@ -304,6 +308,9 @@ class SweepWriter:
         for name in ("x", "v", "rho", "p", *SWEEP_MEMBER_FIELDS):
             f[name][rows] = part[name]
         f["frame_kind"][rows] = np.asarray(part["kind"]).astype(np.int8)
+        if "zone_mass" in f:
+            f["frame_m"][rows] = part["m"]
+            f["zone_mass"][rows] = part["zone_mass"]
         f.flush()
 
     def close(self, **attrs) -> None:
@@ -330,8 +337,10 @@ def load_sweep(path) -> SweepResult:
     try:
         with h5py.File(os.fspath(path), "r") as f:
             frames = Frames(t=f["t"][()], x=f["x"][()], v=f["v"][()], rho=f["rho"][()], p=f["p"][()],
-                            kind=f["frame_kind"][()].astype(np.int32))
+                            kind=f["frame_kind"][()].astype(np.int32),
+                            m=f["frame_m"][()] if "frame_m" in f else None)
             members = {name: f[name][()] for name in SWEEP_MEMBER_FIELDS}
+            zone_mass = f["zone_mass"][()] if "zone_mass" in f else None
             params, kind, attrs = _read_params(f["params"]), f["kind"][()], dict(f.attrs)
     except (OSError, KeyError) as err:
         raise ConfigError(f"{os.fspath(path)!r} is not a readable jaxsph sweep file: {err}") from None
@@ -341,7 +350,7 @@ def load_sweep(path) -> SweepResult:
         frames=frames, valid=members["valid"], params=params, status=status, steps=members["steps"],
         dt=members["dt"], wall_time=float(attrs.get("wall_time", 0.0)), compile_time=0.0, compile_count=0,
         neighbor_regrowths=int(attrs.get("neighbor_regrowths", 0)), kind=kind, dt_min=members["dt_min"],
-        dt_max=members["dt_max"], retired=members["retired"],
+        dt_max=members["dt_max"], retired=members["retired"], zone_mass=zone_mass,
     )
 
 

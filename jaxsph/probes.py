@@ -49,17 +49,24 @@ def wall_pressure(points, x, m, rho, p, kind, kernel, h, shepard: bool = True):
     return interpolate(points, x, m_f, rho, p, kernel, h, shepard=shepard)
 
 
-def frame_state(result, k: int):
-    """The `State` of frame ``k`` of a `Result`: its positions, velocities, densities and
-    kinds, and its masses (``frames.m`` where kept, else the start's, none where the frame's
-    kind is PAD)."""
+def frame_state(result, k: int, member: int | None = None):
+    """The `State` of frame ``k`` of a `Result` (or of sweep member ``member`` of a
+    `SweepResult`): its positions, velocities, densities and kinds, and its masses
+    (``frames.m`` where kept, else the start's, none where the frame's kind is PAD)."""
     from jaxsph.model import State
 
     f = result.frames
-    kind = result.kind if f.kind is None else f.kind[k]
-    m0 = np.asarray(result.scene.state.m if result.scene is not None else result.state.m)
-    m = f.m[k] if f.m is not None else np.where(kind != result.kind, 0, m0)
-    return State(x=f.x[k], v=f.v[k], rho=f.rho[k], m=np.asarray(m, m0.dtype), kind=np.asarray(kind, np.int32))
+    pick = (lambda a: a[k]) if member is None else (lambda a: a[member, k])
+    kind = result.kind if f.kind is None else pick(f.kind)
+    start = getattr(result, "scene", None)
+    m0 = np.asarray(start.state.m if start is not None else result.state.m) if member is None else None
+    if f.m is not None:
+        m = pick(f.m)
+    else:
+        if m0 is None:
+            raise ValueError("frame_state: a sweep member's frames hold no masses; pass the scene's")
+        m = np.where(kind != result.kind, 0, m0)
+    return State(x=pick(f.x), v=pick(f.v), rho=pick(f.rho), m=np.asarray(m), kind=np.asarray(kind, np.int32))
 
 
 def body_force_of(sim, state, params, idx, body):
@@ -74,23 +81,48 @@ def body_force_of(sim, state, params, idx, body):
     return -jnp.sum(jnp.where(fluid, state.m[:, None] * (full - bare), 0.0), axis=0)
 
 
-def body_force(scene, result, body, neighbors=None):
+def body_force(scene, result, body, neighbors=None, member: int | None = None):
     """The force of the fluid on a body, per frame ``[F, d]`` (N, or N/m in 2D).
 
     ``body`` ``[n]`` marks the body's (wall) particles. The force is minus the momentum the
     fluid receives from them: F = −Σ_fluid m_a (a_a − a_a'), with a_a the scene's
     right-hand side on the frame and a_a' the same without the body's particles (their masses
     set to 0), so that it holds the pressure and the viscous force of the body's walls as the
-    step applies them (body forces such as gravity cancel). ``neighbors``: the run's
-    `NeighborConfig`. `body_force_of` is the same at one state, for a differentiable loss.
+    step applies them (body forces such as gravity cancel), with the `Params` the run had
+    (``result.params``). ``neighbors``: the run's
+    `NeighborConfig`. ``member``: with a `SweepResult`, the member whose frames and `Params`
+    to take (a sweep of a scene without zones keeps no masses per frame: its frames' masses
+    are the scene's, none where a kind is PAD). `body_force_of` is the same at one state, for
+    a differentiable loss.
     """
     from jaxsph.run.program import make_simulation
 
     sim = make_simulation(scene, neighbors)
     body = jax.device_put(np.asarray(body, bool))
     force = jax.jit(lambda state, params, idx: body_force_of(sim, state, params, idx, body))
+    # The run's own Params (a sweep member's, or the ones `simulate` ran with).
+    ran = getattr(result, "params", None)
+    if member is not None:
+        params = jax.tree_util.tree_map(lambda a: np.asarray(a)[member], ran)
+    else:
+        params = scene.params if ran is None else ran
+    m0 = np.asarray(scene.state.m)
     out = []
     for k in range(len(result.frames.t)):
-        state, params = sim.prepare(frame_state(result, k), scene.params)
-        out.append(np.asarray(force(state, params, sim.allocate(state.x).idx)))
+        if member is not None and result.frames.m is None:
+            state = _member_state(result, k, member, m0)
+        else:
+            state = frame_state(result, k, member)
+        state, run = sim.prepare(state, params)
+        out.append(np.asarray(force(state, run, sim.allocate(state.x).idx)))
     return np.stack(out) if out else np.zeros((0, scene.model.dim))
+
+
+def _member_state(result, k, member, m0):
+    """Frame ``k`` of sweep member ``member`` with the masses of the start (none where PAD)."""
+    from jaxsph.model import State
+
+    f = result.frames
+    kind = np.asarray(f.kind[member, k], np.int32)
+    return State(x=f.x[member, k], v=f.v[member, k], rho=f.rho[member, k],
+                 m=np.where(kind != np.asarray(result.kind), 0, m0).astype(m0.dtype), kind=kind)

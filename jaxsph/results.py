@@ -116,6 +116,8 @@ class SweepResult:
       neighbor_regrowths: reallocations of the shared neighbour capacity.
       kind: particle kinds ``[n]`` at the start (``frames.kind`` per member and frame).
       retired: fluid particles retired by each frame, per member ``[B, F]`` (int).
+      zone_mass: the mass through each open-boundary zone's face by each frame, per member
+        ``[B, F, Z]`` (None without zones; ``frames.m`` then holds each frame's masses).
     """
 
     frames: Frames
@@ -132,6 +134,7 @@ class SweepResult:
     dt_min: np.ndarray | None = None
     dt_max: np.ndarray | None = None
     retired: np.ndarray | None = None
+    zone_mass: np.ndarray | None = None
 
 
 def dt_words(dt: float, dt_min: float, dt_max: float) -> str:

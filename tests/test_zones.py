@@ -199,3 +199,18 @@ def test_cylinder_in_a_channel_meets_schaefer_turek_2d1():
     k = np.flatnonzero(late)[0]
     flux = (res.zone_mass[-1] - res.zone_mass[k]) / (res.frames.t[-1] - res.frames.t[k])
     assert flux == pytest.approx([0.082, 0.082], rel=0.03)
+
+
+def test_a_viscosity_sweep_of_the_cylinder_equals_its_solo_runs(tmp_path):
+    """Members of a ν sweep (Re = 40 and 20) against solo runs: frames, kinds, masses, the mass
+    through the faces and the drag (with each member's own ν); the sweep file keeps them."""
+    scene = js.scenes.cylinder_channel(12)
+    nus = [5e-4, 1e-3]
+    sw = js.sweep(scene, t_end=0.05, n_frames=3, nu=nus, output=tmp_path / "sweep.h5")
+    back = js.io.load_sweep(tmp_path / "sweep.h5")
+    for b, nu in enumerate(nus):
+        solo = js.simulate(scene.replace(params=scene.params.replace(nu=nu)), 0.05, n_frames=3)
+        assert np.array_equal(sw.frames.x[b], solo.frames.x) and np.array_equal(sw.frames.kind[b], solo.frames.kind)
+        assert np.array_equal(sw.frames.m[b], solo.frames.m) and np.array_equal(sw.zone_mass[b], solo.zone_mass)
+        assert np.allclose(scene.meta["drag_lift"](sw, member=b), scene.meta["drag_lift"](solo), rtol=1e-6, atol=0)
+    assert np.array_equal(back.zone_mass, sw.zone_mass) and np.array_equal(back.frames.m, sw.frames.m)

@@ -232,7 +232,8 @@ def sweep(
         if output is not None and first_process:
             remove_stale_temporaries(output)
             writer = SweepWriter(output, count, times, state0.n, state0.x.shape[1], sim.dtype, state0.kind, state0.m,
-                                 host_batch, scene.model, scene.meta.get("name", ""))
+                                 host_batch, scene.model, scene.meta.get("name", ""),
+                                 zones=len(scene.domain.zones))
         parts, regrowths = [], 0
         try:
             for b0 in range(0, count, size):
@@ -262,19 +263,20 @@ def sweep(
 
     statuses = [Status(code=int(c), step=int(s), time=float(t), particle=int(q)) for c, s, t, q in
                 _zip(joined("status"), joined("fail_step"), joined("fail_time"), joined("fail_particle"))]
+    zones = "zone_mass" in parts[0]
     frames = Frames(t=times if keep_frames else times[-1:], x=joined("x"), v=joined("v"), rho=joined("rho"),
-                    p=joined("p"), kind=joined("kind"))
+                    p=joined("p"), kind=joined("kind"), m=joined("m") if zones else None)
     return SweepResult(
         frames=frames, valid=joined("valid"), params=host_batch, status=statuses, steps=joined("steps"),
         dt=joined("dt"), wall_time=wall, compile_time=timer.total, compile_count=timer.count,
         neighbor_regrowths=regrowths, kind=np.asarray(scene.state.kind), dt_min=joined("dt_min"),
-        dt_max=joined("dt_max"), retired=joined("retired"),
+        dt_max=joined("dt_max"), retired=joined("retired"), zone_mass=joined("zone_mass") if zones else None,
     )
 
 
 def _last_frame(part: dict) -> dict:
     """``part`` with only its last frame (the per-frame fields keep a frame axis of 1)."""
-    framed = ("x", "v", "rho", "p", "kind", "valid", "retired")
+    framed = ("x", "v", "rho", "p", "kind", "valid", "retired", "m", "zone_mass")
     return {name: (value[:, -1:] if name in framed else value) for name, value in part.items()}
 
 
@@ -310,6 +312,7 @@ def _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, 
         store.states.append([c.state for c in carries])
         store.kept.append([sim.kept(c) for c in carries])
         store.retired.append([c.retired for c in carries])
+        store.crossed.append([c.crossed for c in carries])
         store.ok.append(np.zeros(size, bool))
     keep = len(kept)
     host = to_host(store.states)
@@ -339,4 +342,8 @@ def _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, 
         steps=np.asarray(steps, np.int64), dt=np.asarray(reported_dt, np.float64),
         dt_min=np.asarray(reported_low, np.float64), dt_max=np.asarray(reported_high, np.float64),
     )
+    if scene.domain.zones:  # open boundaries move masses between slots, and count what crossed
+        part["m"] = stacked("m")[:keep]
+        part["zone_mass"] = np.stack([np.concatenate(frame)[:keep] for frame in to_host(store.crossed)],
+                                     axis=1).astype(np.float64)
     return part, grown

@@ -50,8 +50,8 @@ def save_batch(folder, digest: str, first: int, part: dict, regrowths: int) -> N
     with atomic_path(batch_path(folder, first)) as tmp:
         with h5py.File(tmp, "w") as f:
             f.attrs.update(fingerprint=digest, first=int(first), regrowths=int(regrowths))
-            for name in PART_FIELDS:
-                f.create_dataset(name, data=np.asarray(part[name]))
+            for name, value in part.items():  # PART_FIELDS, and a scene with zones' m and zone_mass
+                f.create_dataset(name, data=np.asarray(value))
 
 
 def load_batch(folder, digest: str, first: int) -> tuple[dict, int] | None:
@@ -66,7 +66,11 @@ def load_batch(folder, digest: str, first: int) -> tuple[dict, int] | None:
                 raise ConfigError(
                     f"checkpoint: {path!r} belongs to another sweep (scene, Params, Model, t_end, n_frames or "
                     "batch_size differ); delete the folder or pass another one")
-            return {name: f[name][()] for name in PART_FIELDS}, int(f.attrs["regrowths"])
+            part = {name: f[name][()] for name in f}
+            missing = [name for name in PART_FIELDS if name not in part]
+            if missing:
+                raise KeyError(f"no {missing}")
+            return part, int(f.attrs["regrowths"])
     except (OSError, KeyError) as err:
         raise ConfigError(f"checkpoint: {path!r} is not a readable sweep checkpoint ({err}); delete it to run "
                           "that batch afresh") from None

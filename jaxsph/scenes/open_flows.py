@@ -237,7 +237,8 @@ def cylinder_channel(
       A `Scene` that starts from the channel's parabolic profile (the cylinder's wake forms
       within a few D/U_mean); ``meta``: ``case``, ``reference`` (the case's values),
       ``u_mean`` (2/3 U_max), ``diameter``, ``center``, ``body`` (the cylinder's particles,
-      a mask ``[n]``), ``drag_lift(result)`` → ``(c_D, c_L)`` per frame,
+      a mask ``[n]``), ``drag_lift(result)`` → ``(c_D, c_L)`` per frame (``drag_lift(sweep,
+      member=b)`` for a member of a `SweepResult`),
       ``pressure_difference(result)`` → Δp between the front and back points per frame.
     """
     if case not in SCHAEFER_TUREK:
@@ -266,10 +267,10 @@ def cylinder_channel(
     u_mean = 2.0 * u_max / 3.0
     scene = Scene(state=state, model=model, params=params, domain=domain)
 
-    def drag_lift(result):
+    def drag_lift(result, member=None):
         from jaxsph.probes import body_force
 
-        force = body_force(scene, result, body)
+        force = body_force(scene, result, body, member=member)
         scale = 0.5 * rho0 * u_mean**2 * diameter
         return force[:, 0] / scale, force[:, 1] / scale
 
