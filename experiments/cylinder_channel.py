@@ -3,6 +3,7 @@
     python experiments/cylinder_channel.py                  # ny = 41 and 62 to t = 8 s (about 15 minutes)
     python experiments/cylinder_channel.py --ny 41 --t-end 4
     python experiments/cylinder_channel.py --re-sweep       # c_D(Re), Re = 10, 20, 40 in one sweep (about 8 minutes)
+    python experiments/cylinder_channel.py --case 2D-2 --ny 41 --t-end 8   # the vortex street, Re = 100
 
 `js.scenes.cylinder_channel` (D = 0.1 at (0.2, 0.2) in a channel 2.2 × 0.41, parabolic inflow
 of U_max = 0.3, ν = 1e-3, ρ = 1; WCSPH with continuity density and δ-SPH, δ⁺ shifting, Morris
@@ -35,11 +36,11 @@ from jaxsph.io import atomic_path
 RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
 
-def run(ny: int, t_end: float):
+def run(ny: int, t_end: float, case: str = "2D-1", every: float = 0.05):
     """One resolution: ``(row, t, c_D, c_L, Δp)`` with the summary row over t >= t_end/2."""
-    scene = js.scenes.cylinder_channel(ny)
+    scene = js.scenes.cylinder_channel(ny, case=case)
     start = time.perf_counter()
-    res = js.simulate(scene, t_end, n_frames=int(round(t_end / 0.05)) + 1, throw=False)
+    res = js.simulate(scene, t_end, n_frames=int(round(t_end / every)) + 1, throw=False)
     wall = time.perf_counter() - start
     c_d, c_l = scene.meta["drag_lift"](res)
     dp = scene.meta["pressure_difference"](res)
@@ -52,14 +53,23 @@ def run(ny: int, t_end: float):
         ny=ny, d_over_dx=scene.meta["diameter"] / scene.meta["dx"], particles=scene.state.n, steps=res.steps,
         wall_s=round(wall, 1), status=res.status.message, retired=int(res.retired[-1]),
         c_d_mean=float(c_d[late].mean()), c_d_std=float(c_d[late].std()),
-        c_d_error=float(c_d[late].mean() / ref["c_d"] - 1.0), c_l_mean=float(c_l[late].mean()),
-        c_l_std=float(c_l[late].std()), dp_mean=float(dp[late].mean()), dp_std=float(dp[late].std()),
-        dp_error=float(dp[late].mean() / ref["delta_p"] - 1.0), mass_flux_in=float(flux[0]), mass_flux_out=float(flux[1]),
+        c_d_error=float(c_d[late].mean() / ref["c_d"] - 1.0) if "c_d" in ref else float("nan"),
+        c_l_mean=float(c_l[late].mean()), c_l_std=float(c_l[late].std()), dp_mean=float(dp[late].mean()), dp_std=float(dp[late].std()),
+        dp_error=float(dp[late].mean() / ref["delta_p"] - 1.0) if "delta_p" in ref else float("nan"),
+        mass_flux_in=float(flux[0]), mass_flux_out=float(flux[1]),
     )
+    if case == "2D-2":  # the vortex street: St from c_L's strongest frequency, maxima of 5-frame means
+        u_mean, diameter = scene.meta["u_mean"], scene.meta["diameter"]
+        lift = c_l[late] - c_l[late].mean()
+        freq = np.fft.rfftfreq(len(lift), every)
+        row["strouhal"] = float(freq[1:][np.argmax(np.abs(np.fft.rfft(lift))[1:])] * diameter / u_mean)
+        smooth = np.ones(5) / 5
+        row["c_d_max"] = float(np.convolve(c_d[late], smooth, "valid").max())
+        row["c_l_max"] = float(np.convolve(c_l[late], smooth, "valid").max())
     return row, t, c_d, c_l, dp
 
 
-def write_figure(path, series, reference):
+def write_figure(path, series, reference, case="2D-1"):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -70,14 +80,16 @@ def write_figure(path, series, reference):
         for ax, values in zip(axes, (c_d, c_l, dp)):
             ax.plot(t, values, lw=0.8, label=f"ny = {ny} (D/dx = {0.1 * ny / 0.41:.0f})")
     for ax, key, name in zip(axes, ("c_d", "c_l", "delta_p"), ("$c_D$", "$c_L$", r"$\Delta p$ (Pa)")):
-        ax.axhline(reference[key], color="k", ls="--", lw=1, label="Schäfer & Turek")
+        if key in reference:
+            ax.axhline(reference[key], color="k", ls="--", lw=1, label="Schäfer & Turek")
         ax.set_ylabel(name)
-    axes[0].set_ylim(0, 12)
-    axes[1].set_ylim(-3, 3)
-    axes[2].set_ylim(-0.2, 0.5)
+    if case == "2D-1":
+        axes[0].set_ylim(0, 12)
+        axes[1].set_ylim(-3, 3)
+        axes[2].set_ylim(-0.2, 0.5)
     axes[0].legend(fontsize=8)
     axes[-1].set_xlabel("t (s)")
-    axes[0].set_title("Cylinder in a channel, Schäfer & Turek 2D-1 (Re = 20)")
+    axes[0].set_title(f"Cylinder in a channel, Schäfer & Turek {case} (Re = {reference['reynolds']:g})")
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
@@ -126,20 +138,23 @@ def main(argv=None):
     parser.add_argument("--t-end", type=float, default=8.0)
     parser.add_argument("--out", default=RESULTS)
     parser.add_argument("--re-sweep", action="store_true", help="c_D(Re) from one sweep over ν instead")
+    parser.add_argument("--case", default="2D-1", choices=sorted(js.scenes.SCHAEFER_TUREK))
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     if args.re_sweep:
         re_sweep(args.out)
         return
     rows, series = [], {}
+    every = 0.05 if args.case == "2D-1" else 0.01
     for ny in args.ny:
-        row, t, c_d, c_l, dp = run(ny, args.t_end)
+        row, t, c_d, c_l, dp = run(ny, args.t_end, args.case, every)
         rows.append(row)
         series[ny] = (t, c_d, c_l, dp)
         print(", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in row.items()),
               flush=True)
-    js.io.write_rows(os.path.join(args.out, "cylinder_channel.csv"), rows)
-    write_figure(os.path.join(args.out, "cylinder_channel.png"), series, js.scenes.SCHAEFER_TUREK["2D-1"])
+    name = "cylinder_channel" if args.case == "2D-1" else "cylinder_channel_2d2"
+    js.io.write_rows(os.path.join(args.out, f"{name}.csv"), rows)
+    write_figure(os.path.join(args.out, f"{name}.png"), series, js.scenes.SCHAEFER_TUREK[args.case], args.case)
 
 
 if __name__ == "__main__":
