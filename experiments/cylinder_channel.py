@@ -16,7 +16,9 @@ the run are compared with Schäfer & Turek (1996): c_D = 5.5795, c_L = 0.010619,
 Δp = 0.11752.
 
 Writes experiments/results/cylinder_channel.{csv,png} (the summary per resolution; c_D(t),
-c_L(t) and Δp(t)) and prints the summary. ``--re-sweep`` runs ν = 2e-3, 1e-3, 5e-4 (Re = 10,
+c_L(t) and Δp(t)) and cylinder_channel_wake.png (the finest run's last frame), and prints
+the summary (``_2d2`` in the names for case 2D-2, with its Strouhal number from c_L's
+strongest frequency and the largest 5-frame means of c_D and c_L). ``--re-sweep`` runs ν = 2e-3, 1e-3, 5e-4 (Re = 10,
 20, 40) at ny = 41 to t = 4 s as one `js.sweep` (one compiled program, each member its own
 dt) and writes experiments/results/cylinder_channel_re.{csv,png}: the mean c_D over
 2–4 s of each member (``meta["drag_lift"](sweep, member=b)``, with the member's own ν).
@@ -66,7 +68,30 @@ def run(ny: int, t_end: float, case: str = "2D-1", every: float = 0.05):
         smooth = np.ones(5) / 5
         row["c_d_max"] = float(np.convolve(c_d[late], smooth, "valid").max())
         row["c_l_max"] = float(np.convolve(c_l[late], smooth, "valid").max())
-    return row, t, c_d, c_l, dp
+    return row, t, c_d, c_l, dp, res
+
+
+def write_wake(path, res, title):
+    """The last frame: the fluid coloured by speed, the walls, the cylinder and the buffers."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    kind, x, v = res.frames.kind[-1], res.frames.x[-1], res.frames.v[-1]
+    fluid = kind == js.FLUID
+    fig, ax = plt.subplots(figsize=(11, 2.6))
+    dots = ax.scatter(x[fluid, 0], x[fluid, 1], c=np.linalg.norm(v[fluid], axis=1), s=0.6, cmap="viridis")
+    for kind_of, colour in ((js.WALL, "0.3"), (js.INFLOW, "tab:red"), (js.OUTFLOW, "tab:blue")):
+        ax.scatter(x[kind == kind_of, 0], x[kind == kind_of, 1], c=colour, s=0.3)
+    ax.set_aspect("equal")
+    ax.set_xlim(-0.1, 2.3)
+    fig.colorbar(dots, ax=ax, label="|v| (m/s)", fraction=0.02)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
 
 
 def write_figure(path, series, reference, case="2D-1"):
@@ -147,12 +172,14 @@ def main(argv=None):
     rows, series = [], {}
     every = 0.05 if args.case == "2D-1" else 0.01
     for ny in args.ny:
-        row, t, c_d, c_l, dp = run(ny, args.t_end, args.case, every)
+        row, t, c_d, c_l, dp, res = run(ny, args.t_end, args.case, every)
         rows.append(row)
         series[ny] = (t, c_d, c_l, dp)
         print(", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in row.items()),
               flush=True)
     name = "cylinder_channel" if args.case == "2D-1" else "cylinder_channel_2d2"
+    write_wake(os.path.join(args.out, f"{name}_wake.png"), res,
+               f"Schäfer & Turek {args.case}, ny = {args.ny[-1]}: the wake at t = {res.frames.t[-1]:.3g} s")
     js.io.write_rows(os.path.join(args.out, f"{name}.csv"), rows)
     write_figure(os.path.join(args.out, f"{name}.png"), series, js.scenes.SCHAEFER_TUREK[args.case], args.case)
 

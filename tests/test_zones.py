@@ -138,6 +138,26 @@ def test_zones_need_a_continuity_density_and_kinds_need_zones(channel):
         js.validate(scene.replace(params=scene.params.replace(t_ramp=-1.0)))
 
 
+def test_zone_particles_are_checked_before_the_run(channel):
+    scene, _ = channel
+    state = scene.state
+    kind, x = np.asarray(state.kind).copy(), np.asarray(state.x).copy()
+    # No free slot for the inflow.
+    no_pool = np.where(kind == PAD, WALL, kind)
+    with pytest.raises(js.ConfigError, match="free slots"):
+        js.validate(scene.replace(state=state.replace(kind=no_pool)))
+    # A wall particle inside the inflow's buffer.
+    walled = kind.copy()
+    walled[np.flatnonzero(kind == INFLOW)[0]] = WALL
+    with pytest.raises(js.ConfigError, match=r"zones\[0\]: wall particle .* lies in the inflow buffer"):
+        js.validate(scene.replace(state=state.replace(kind=walled)))
+    # An inflow particle in the middle of the channel.
+    stray = kind.copy()
+    stray[np.flatnonzero(kind == FLUID)[0]] = INFLOW
+    with pytest.raises(js.ConfigError, match="INFLOW particle .* outside every inflow zone"):
+        js.validate(scene.replace(state=state.replace(kind=stray)))
+
+
 def test_the_command_line_runs_the_open_channel_and_names_what_crossed(tmp_path, capsys):
     from jaxsph.cli import main
 

@@ -16,7 +16,7 @@ import numpy as np
 from jaxsph.cell_grid import CellGrid
 from jaxsph.errors import ConfigError
 from jaxsph.io import check_writable
-from jaxsph.kinds import FLUID, KINDS, PAD, WALL
+from jaxsph.kinds import FLUID, INFLOW, KINDS, OUTFLOW, PAD, WALL
 from jaxsph.neighbors import NeighborConfig, make_space
 
 # The most cells a neighbour grid may have (its cell table holds a row per cell).
@@ -166,6 +166,7 @@ def _state(state, model, domain) -> None:
                               "density would be short in the buffers), got density='summation'")
         if model.scheme != "wcsph":
             raise ConfigError(f"Model.scheme: open boundaries (Domain.zones) run with 'wcsph', got {model.scheme!r}")
+        _zones(np.asarray(state.x, float), kind, domain)
     elif kind.dtype.kind not in "iu" or not np.all(np.isin(kind, (FLUID, WALL, PAD))):
         raise ConfigError(f"state.kind: values must be FLUID=0, WALL=1 or PAD=2 (INFLOW and OUTFLOW need "
                           f"Domain.zones), got {np.unique(kind)}")
@@ -215,6 +216,34 @@ def _overlaps(x, real, h) -> None:
             f"state.x: particles {twins[0]} and {twins[1]} overlap at {x[twins[0]]} "
             f"({int(np.sum(counts[counts > 1]))} particles share a position with another, within 1e-6·h)"
         )
+
+
+def _zones(x, kind, domain) -> None:
+    """The particles of open boundaries: free slots for an inflow, buffer particles in their
+    zones, no wall particle in a zone's buffer."""
+    from jaxsph.zones import depth_behind
+
+    if any(z.kind == "inflow" for z in domain.zones) and not np.any(kind == PAD):
+        raise ConfigError("state.kind: an inflow zone adds particles into free slots (PAD), and the scene has "
+                          "none; give it spare slots")
+    inside = {INFLOW: np.zeros(len(x), bool), OUTFLOW: np.zeros(len(x), bool)}
+    lower, upper = np.asarray(domain.lower), np.asarray(domain.upper)
+    for i, zone in enumerate(domain.zones):
+        depth = np.asarray(depth_behind(zone, x, domain))
+        across = np.all([(x[:, b] >= lower[b]) & (x[:, b] <= upper[b]) for b in range(x.shape[1]) if b != zone.axis],
+                        axis=0)
+        buffer = across & (depth > 0) & (depth <= zone.depth + 0.01 * zone.spacing)
+        inside[INFLOW if zone.kind == "inflow" else OUTFLOW] |= buffer
+        walls = np.flatnonzero(buffer & (kind == WALL))
+        if len(walls):
+            raise ConfigError(f"Domain.zones[{i}]: wall particle {walls[0]} at {x[walls[0]]} lies in the {zone.kind} "
+                              f"buffer (depth {zone.depth:.4g} behind the face on axis {zone.axis}); move the wall "
+                              "or the zone")
+    for k, name in ((INFLOW, "INFLOW"), (OUTFLOW, "OUTFLOW")):
+        stray = np.flatnonzero((kind == k) & ~inside[k])
+        if len(stray):
+            raise ConfigError(f"state.kind: {name} particle {stray[0]} at {x[stray[0]]} lies outside every "
+                              f"{name.lower()} zone's buffer")
 
 
 def validate(scene, t_end=None, n_frames=None, neighbors: NeighborConfig | None = None) -> None:

@@ -1,0 +1,79 @@
+"""The open Poiseuille channel: inflow, outflow, five flow-through times.
+
+    python experiments/open_channel.py            # H/30, L = 2H, to t = 15 s (a few minutes on 2 CPU cores)
+    python experiments/open_channel.py --ny 10 20 30
+
+`js.scenes.open_channel(ny)` (Re = U_mean H/ν = 10, Mach 0.1, a parabolic inflow of
+U_max = 1 m/s, p = 0 at the outflow) runs from its steady solution to t = 15 s, five
+flow-through times L/U_mean. Per frame (every 0.25 s): the RMS and the largest error of the
+fluid's u against 4 U y (H − y)/H² in units of U_max, the fluid particle count, and the mass
+through each face; over the last flow-through time, the mass flux in and out against
+ρ U_mean H and the mean profile's largest error (lanes of dx).
+
+Writes experiments/results/open_channel.csv (one row per resolution) and prints it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+import jaxsph as js
+
+RESULTS = os.path.join(os.path.dirname(__file__), "results")
+FLOW_THROUGHS = 5
+
+
+def run(ny: int):
+    scene = js.scenes.open_channel(ny)
+    through = scene.meta["length"] / scene.meta["u_mean"]
+    t_end = FLOW_THROUGHS * through
+    start = time.perf_counter()
+    res = js.simulate(scene, t_end, n_frames=int(round(t_end / 0.25)) + 1)
+    wall = time.perf_counter() - start
+    u_max, dx = scene.meta["u_max"], scene.meta["dx"]
+    t = np.asarray(res.frames.t)
+    rms, worst, counts, profiles = [], [], [], []
+    for k in range(len(t)):
+        fluid = res.frames.kind[k] == js.FLUID
+        x, v = res.frames.x[k][fluid], res.frames.v[k][fluid]
+        error = v[:, 0] - scene.meta["exact_velocity"](x[:, 1])
+        rms.append(np.sqrt(np.mean(error**2)) / u_max)
+        worst.append(np.abs(error).max() / u_max)
+        counts.append(int(fluid.sum()))
+        lanes = np.floor(x[:, 1] / dx).astype(int)
+        profiles.append([error[lanes == j].mean() / u_max for j in range(ny)])
+    last = t >= t_end - through
+    k0 = np.flatnonzero(last)[0]
+    flux = (res.zone_mass[-1] - res.zone_mass[k0]) / (t[-1] - t[k0])
+    return dict(
+        ny=ny, particles=scene.state.n, steps=res.steps, wall_s=round(wall, 1), status=res.status.message,
+        retired=int(res.retired[-1]), rms_u_last=float(np.max(np.asarray(rms)[last])),
+        max_u_last=float(np.max(np.asarray(worst)[last])),
+        mean_profile_error_last=float(np.max(np.abs(np.mean(np.asarray(profiles)[last], axis=0)))),
+        flux_in=float(flux[0]), flux_out=float(flux[1]), flux_exact=float(scene.meta["mass_flux"]),
+        flux_in_out_difference=float(abs(flux[0] - flux[1]) / scene.meta["mass_flux"]),
+        fluid_count_min=int(np.min(np.asarray(counts)[last])), fluid_count_max=int(np.max(np.asarray(counts)[last])),
+        fluid_count_start=counts[0],
+    )
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ny", type=int, nargs="+", default=[30])
+    parser.add_argument("--out", default=RESULTS)
+    args = parser.parse_args(argv)
+    os.makedirs(args.out, exist_ok=True)
+    rows = []
+    for ny in args.ny:
+        rows.append(run(ny))
+        print(", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in rows[-1].items()),
+              flush=True)
+    js.io.write_rows(os.path.join(args.out, "open_channel.csv"), rows)
+
+
+if __name__ == "__main__":
+    main()
