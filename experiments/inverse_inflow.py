@@ -28,7 +28,6 @@ import numpy as np  # noqa: E402
 import optax  # noqa: E402
 
 import jaxsph as js  # noqa: E402
-from jaxsph.integrators import update_neighbors  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(__file__), "results")
 N_STEPS = 40
@@ -39,18 +38,9 @@ def drag_of(scene):
     """``drag(u) -> F_x`` at the end of an ``N_STEPS`` rollout with ``Params.u_in = u`` (a
     fixed dt of half the initial stability limit), differentiable in u."""
     sim = js.make_simulation(scene)
-    state, params = sim.prepare(scene.state, scene.params)
-    nbrs = sim.allocate(state.x, extra_capacity=8)
-    update = update_neighbors(sim.space)
-    body = jnp.asarray(scene.meta["body"])
-    dt = 0.5 * float(sim.init(state, params).limit)
-
-    def drag(u):
-        run = scene.params.replace(u_in=u, dt=dt)
-        final = js.rollout(scene, run, n_steps=N_STEPS, save_every=N_STEPS, validate=False).final
-        return js.probes.body_force_of(sim, final, run.astype(np.float64), update(nbrs, final.x).idx, body)[0]
-
-    return drag
+    dt = 0.5 * float(sim.init(*sim.prepare(scene.state, scene.params)).limit)
+    force = js.probes.rollout_body_force(scene, scene.meta["body"], N_STEPS)
+    return lambda u: force(scene.params.replace(u_in=u, dt=dt))[0]
 
 
 def fit(scene, u_true=U_TRUE, u_start=U_START, *, max_iter=20, tol=1e-10):

@@ -15,7 +15,8 @@ import numpy as np
 from jaxsph.interpolate import interpolate
 from jaxsph.kinds import FLUID
 
-__all__ = ["body_force", "body_force_of", "column_height", "frame_state", "front_position", "wall_pressure"]
+__all__ = ["body_force", "body_force_of", "column_height", "frame_state", "front_position", "rollout_body_force",
+           "wall_pressure"]
 
 
 def front_position(x, kind, axis: int = 0):
@@ -126,3 +127,26 @@ def _member_state(result, k, member, m0):
     kind = np.asarray(f.kind[member, k], np.int32)
     return State(x=f.x[member, k], v=f.v[member, k], rho=f.rho[member, k],
                  m=np.where(kind != np.asarray(result.kind), 0, m0).astype(m0.dtype), kind=kind)
+
+
+def rollout_body_force(scene, body, n_steps: int, neighbors=None):
+    """``force(params) -> [d]``: the force of the fluid on a body (`body_force_of`) at the end
+    of an ``n_steps`` `rollout` of ``scene`` with ``params``, differentiable in ``params``
+    (``params.dt`` must be a fixed step, > 0). The final positions' neighbour list is the
+    list of the scene's start updated under the trace (jax-md's skin check and rebuild)."""
+    from jaxsph.integrators import update_neighbors
+    from jaxsph.run.program import make_simulation
+    from jaxsph.run.simulate import rollout
+
+    sim = make_simulation(scene, neighbors)
+    state, _ = sim.prepare(scene.state, scene.params)
+    nbrs = sim.allocate(state.x, extra_capacity=8)
+    update = update_neighbors(sim.space)
+    body = jnp.asarray(np.asarray(body, bool))
+
+    def force(params):
+        final = rollout(scene, params, n_steps=n_steps, save_every=n_steps, neighbors=neighbors, validate=False).final
+        run = params.astype(sim.dtype)
+        return body_force_of(sim, final, run, update(nbrs, final.x).idx, body)
+
+    return force

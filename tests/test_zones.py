@@ -141,7 +141,7 @@ def test_zones_need_a_continuity_density_and_kinds_need_zones(channel):
 def test_zone_particles_are_checked_before_the_run(channel):
     scene, _ = channel
     state = scene.state
-    kind, x = np.asarray(state.kind).copy(), np.asarray(state.x).copy()
+    kind = np.asarray(state.kind).copy()
     # No free slot for the inflow.
     no_pool = np.where(kind == PAD, WALL, kind)
     with pytest.raises(js.ConfigError, match="free slots"):
@@ -175,22 +175,14 @@ def test_drag_gradient_with_respect_to_the_inflow_speed_matches_central_differen
     """d F_x / d u_in through `rollout` (20 fixed steps, the lanes refilled and particles
     crossing the inflow face on the way) against central differences, in float64."""
     import jax
-    import jax.numpy as jnp
-
-    from jaxsph.integrators import update_neighbors
 
     scene = js.scenes.cylinder_channel(12, dtype=np.float64)
     sim = js.make_simulation(scene)
-    state, params = sim.prepare(scene.state, scene.params)
-    nbrs = sim.allocate(state.x, extra_capacity=8)
-    update = update_neighbors(sim.space)
-    body = jnp.asarray(scene.meta["body"])
-    dt = 0.5 * float(sim.init(state, params).limit)
+    dt = 0.5 * float(sim.init(*sim.prepare(scene.state, scene.params)).limit)
+    force = js.probes.rollout_body_force(scene, scene.meta["body"], 20)
 
     def drag(u):
-        run = scene.params.replace(u_in=u, dt=dt)
-        final = js.rollout(scene, run, n_steps=20, save_every=20, validate=False).final
-        return js.probes.body_force_of(sim, final, run.astype(np.float64), update(nbrs, final.x).idx, body)[0]
+        return force(scene.params.replace(u_in=u, dt=dt))[0]
 
     u, eps = 0.3, 1e-4
     grad = jax.grad(drag)(u)
