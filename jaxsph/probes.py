@@ -50,24 +50,27 @@ def wall_pressure(points, x, m, rho, p, kind, kernel, h, shepard: bool = True):
     return interpolate(points, x, m_f, rho, p, kernel, h, shepard=shepard)
 
 
-def frame_state(result, k: int, member: int | None = None):
+def frame_state(result, k: int, member: int | None = None, m0=None):
     """The `State` of frame ``k`` of a `Result` (or of sweep member ``member`` of a
-    `SweepResult`): its positions, velocities, densities and kinds, and its masses
-    (``frames.m`` where kept, else the start's, none where the frame's kind is PAD)."""
+    `SweepResult`): its positions, velocities, densities and kinds, and its masses:
+    ``frames.m`` where kept, else ``m0`` (default the start's: ``result.scene``'s, or the
+    final state's) with none where the frame's kind differs from the start's."""
     from jaxsph.model import State
 
     f = result.frames
     pick = (lambda a: a[k]) if member is None else (lambda a: a[member, k])
-    kind = result.kind if f.kind is None else pick(f.kind)
-    start = getattr(result, "scene", None)
-    m0 = np.asarray(start.state.m if start is not None else result.state.m) if member is None else None
+    kind = np.asarray(result.kind if f.kind is None else pick(f.kind), np.int32)
     if f.m is not None:
-        m = pick(f.m)
+        m = np.asarray(pick(f.m))
     else:
         if m0 is None:
-            raise ValueError("frame_state: a sweep member's frames hold no masses; pass the scene's")
-        m = np.where(kind != result.kind, 0, m0)
-    return State(x=pick(f.x), v=pick(f.v), rho=pick(f.rho), m=np.asarray(m), kind=np.asarray(kind, np.int32))
+            start = getattr(result, "scene", None)
+            if start is None and member is not None:
+                raise ValueError("frame_state: a sweep member's frames hold no masses; pass the scene's as m0")
+            m0 = start.state.m if start is not None else result.state.m
+        m0 = np.asarray(m0)
+        m = np.where(kind != np.asarray(result.kind), 0, m0).astype(m0.dtype)
+    return State(x=pick(f.x), v=pick(f.v), rho=pick(f.rho), m=m, kind=kind)
 
 
 def body_force_of(sim, state, params, idx, body):
@@ -110,23 +113,9 @@ def body_force(scene, result, body, neighbors=None, member: int | None = None):
     m0 = np.asarray(scene.state.m)
     out = []
     for k in range(len(result.frames.t)):
-        if member is not None and result.frames.m is None:
-            state = _member_state(result, k, member, m0)
-        else:
-            state = frame_state(result, k, member)
-        state, run = sim.prepare(state, params)
+        state, run = sim.prepare(frame_state(result, k, member, m0), params)
         out.append(np.asarray(force(state, run, sim.allocate(state.x).idx)))
     return np.stack(out) if out else np.zeros((0, scene.model.dim))
-
-
-def _member_state(result, k, member, m0):
-    """Frame ``k`` of sweep member ``member`` with the masses of the start (none where PAD)."""
-    from jaxsph.model import State
-
-    f = result.frames
-    kind = np.asarray(f.kind[member, k], np.int32)
-    return State(x=f.x[member, k], v=f.v[member, k], rho=f.rho[member, k],
-                 m=np.where(kind != np.asarray(result.kind), 0, m0).astype(m0.dtype), kind=kind)
 
 
 def rollout_body_force(scene, body, n_steps: int, neighbors=None):

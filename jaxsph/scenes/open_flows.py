@@ -48,7 +48,7 @@ def _open_model(shifting=False):
     )
 
 
-def _open_box(name, length, height, dx, h, model, spare, dtype, solid=None):
+def _open_box(length, height, dx, h, spare, solid=None):
     """Fluid on the lattice of [0, length] × [0, height] (less the points ``solid(x)`` marks),
     the inflow and outflow buffers, the walls along y (over the buffers and the parking rows),
     the parked pool of ``spare`` free slots, and the `Domain` with its zones."""
@@ -159,7 +159,7 @@ def open_channel(
     params = Params(h=h, rho0=rho0, stiffness=eos_lib.stiffness_for_sound_speed(model.eos, c0, rho0), nu=nu,
                     u_in=u_max, u_ref=u_max, t_ramp=t_ramp)
     spare = _spare(spare, 4, ny, length, height, dx, t_ramp)
-    x, kind, m, domain, _, meta = _open_box("open_channel", length, height, dx, h, model, spare, dtype)
+    x, kind, m, domain, _, meta = _open_box(length, height, dx, h, spare)
     gradient = 8.0 * rho0 * nu * u_max / height**2
     velocity = _parabola(u_max, height)
 
@@ -258,8 +258,8 @@ def cylinder_channel(
                     p_transport=rho0 * c0**2)
     layers = wall_layers(h, dx)
     spare = _spare(spare, 8, ny, length, height, dx, t_ramp)
-    x, kind, m, domain, body, meta = _open_box("cylinder_channel", length, height, dx, h, model, spare,
-                                               dtype, solid=_circle(center, 0.5 * diameter, dx, layers))
+    x, kind, m, domain, body, meta = _open_box(length, height, dx, h, spare,
+                                               solid=_circle(center, 0.5 * diameter, dx, layers))
 
     profile = _parabola(u_max, height)
     start = 0.0 if t_ramp > 0 else 1.0
