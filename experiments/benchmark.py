@@ -36,6 +36,7 @@ Writes experiments/results/benchmark.json (atomically) and prints a table.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -194,23 +195,61 @@ def bench_sweep(members, n_steps=400, nx=50, repeats=3, vectorize=None):
                 compilations_first_call=cold.compile_count)
 
 
+def _reverse_pass_bytes(loss, x0) -> dict:
+    """XLA's temporary-buffer size of ``jax.grad(loss)`` at ``x0`` (``loss(x, checkpoint)``), with
+    and without per-block checkpointing, from the compiled program's memory analysis."""
+    out = {}
+    for checkpoint in (True, False):
+        compiled = js.compiler.jit(jax.grad(functools.partial(loss, checkpoint=checkpoint))).lower(x0).compile()
+        out["checkpoint" if checkpoint else "no_checkpoint"] = int(compiled.memory_analysis().temp_size_in_bytes)
+    return out
+
+
 def checkpoint_memory(n_steps=1000, save_every=50, nx=16):
     """XLA's temporary-buffer size for jax.grad of an n-step rollout, with and without
     per-block jax.checkpoint (from the compiled program's memory analysis)."""
     scene = js.scenes.taylor_green(nx=nx, reynolds=100.0, h_over_dx=3.0, dtype=np.float32)
     scene = scene.replace(params=scene.params.replace(dt=2e-4))
-    out = {}
-    for checkpoint in (True, False):
-        def loss(nu, checkpoint=checkpoint):
-            traj = js.rollout(scene, scene.params.replace(nu=nu), n_steps=n_steps, save_every=save_every,
-                              checkpoint=checkpoint)
-            return jnp.sum(traj.v[-1] ** 2)
+    def loss(nu, checkpoint):
+        traj = js.rollout(scene, scene.params.replace(nu=nu), n_steps=n_steps, save_every=save_every,
+                          checkpoint=checkpoint)
+        return jnp.sum(traj.v[-1] ** 2)
 
-        compiled = js.compiler.jit(jax.grad(loss)).lower(jnp.float32(0.01)).compile()
-        mem = compiled.memory_analysis()
-        out["checkpoint" if checkpoint else "no_checkpoint"] = int(mem.temp_size_in_bytes)
+    out = _reverse_pass_bytes(loss, jnp.float32(0.01))
     return dict(scene="taylor_green_2d", nx=nx, particles=scene.state.n, steps=n_steps, save_every=save_every,
                 temp_bytes=out)
+
+
+def dfsph_gradient_memory(n_steps=1000, save_every=50, n_per_a=8, iterations=10):
+    """XLA's temporary-buffer size for jax.grad (w.r.t. α) of an n-step DFSPH rollout of the dam
+    break with ``iterations`` per solve (`Model.solver_iterations`), with and without per-block
+    jax.checkpoint (from the compiled program's memory analysis)."""
+    scene = js.scenes.dam_break(dx=1.0 / n_per_a, scheme="dfsph", dtype=np.float32)
+    scene = scene.replace(model=scene.model.replace(solver_iterations=iterations),
+                          params=scene.params.replace(dt=1e-3))
+    def loss(alpha, checkpoint):
+        traj = js.rollout(scene, scene.params.replace(alpha=alpha), n_steps=n_steps, save_every=save_every,
+                          checkpoint=checkpoint)
+        return jnp.sum(traj.x[-1] ** 2)
+
+    out = _reverse_pass_bytes(loss, jnp.float32(scene.params.alpha))
+    return dict(scene="dam_break_2d_dfsph", dx_over_a=1.0 / n_per_a, particles=scene.state.n, steps=n_steps,
+                save_every=save_every, solver_iterations=iterations, temp_bytes=out)
+
+
+def bench_dam_break_3d_dfsph(n_per_a=30, t_end_s=0.1):
+    """The 3D dam break with DFSPH (`dam_break(dim=3, scheme="dfsph")`: cubic spline at h = 2·dx)
+    to ``t_end_s``: particle-steps/s after compiling, the solver counts and the process's peak
+    memory (run it in a fresh process)."""
+    scene = js.scenes.dam_break(dx=1.0 / n_per_a, dim=3, dtype=np.float32, scheme="dfsph")
+    res = js.simulate(scene, t_end=t_end_s, n_frames=2)
+    n = scene.state.n
+    return dict(
+        scene="dam_break_3d_dfsph", dx_over_a=1.0 / n_per_a, particles=n, fluid=int(np.sum(res.kind == js.FLUID)),
+        t_end_s=t_end_s, steps=res.steps, wall_time_s=res.wall_time, compile_time_s=res.compile_time,
+        particle_steps_per_s=res.steps * n / (res.wall_time - res.compile_time), solver=res.solver,
+        status=res.status.message, peak_rss_bytes=_peak_rss(),
+    )
 
 
 def _peak_rss() -> int:
@@ -229,14 +268,15 @@ def _peak_rss() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
-def bench_dam_break_2d(n_per_a=50, T_end=3.0, cfl=None, skin=None, t_end_s=None):
-    """The 2D dam break at dx = a/n to T = T_end (float32, default model; or to ``t_end_s``
-    seconds): wall time with and without compilation, particle-steps/s, steps per simulated
-    second, peak memory.
+def bench_dam_break_2d(n_per_a=50, T_end=3.0, cfl=None, skin=None, t_end_s=None, scheme="wcsph"):
+    """The 2D dam break at dx = a/n to T = T_end (float32, the scene's model for ``scheme``; or
+    to ``t_end_s`` seconds): wall time with and without compilation, particle-steps/s, steps
+    per simulated second, peak memory, the fluid's mean |ρ/ρ0 − 1| and mean compression
+    max(ρ/ρ0 − 1, 0) at the end, and a DFSPH run's solver counts.
 
     ``cfl`` and ``skin`` replace `Params.cfl` and the neighbour skin (None: the defaults)."""
 
-    scene = js.scenes.dam_break(dx=1.0 / n_per_a, dtype=np.float32)
+    scene = js.scenes.dam_break(dx=1.0 / n_per_a, dtype=np.float32, scheme=scheme)
     if cfl is not None:
         scene = scene.replace(params=scene.params.replace(cfl=cfl))
     neighbors = js.NeighborConfig(skin=skin).for_dim(2)
@@ -245,8 +285,10 @@ def bench_dam_break_2d(n_per_a=50, T_end=3.0, cfl=None, skin=None, t_end_s=None)
     t_end = T_end * scene.meta["time_scale"]
     res = js.simulate(scene, t_end=t_end, n_frames=31, neighbors=neighbors)
     n = scene.state.n
+    ratio = res.frames.rho[-1][res.frames.kind[-1] == js.FLUID] / float(scene.params.rho0) - 1.0
     return dict(
-        scene="dam_break_2d", cfl=float(scene.params.cfl), skin=neighbors.skin,
+        scene="dam_break_2d", scheme=scheme, solver=res.solver, mean_density_error=float(np.mean(np.abs(ratio))),
+        mean_compression=float(np.mean(np.maximum(ratio, 0.0))), cfl=float(scene.params.cfl), skin=neighbors.skin,
         dx_over_a=1.0 / n_per_a, particles=n, fluid=int(np.sum(res.kind == js.FLUID)),
         T_end=T_end, t_end_s=t_end, steps=res.steps, wall_time_s=res.wall_time, compile_time_s=res.compile_time,
         run_time_s=res.wall_time - res.compile_time, steps_per_simulated_s=res.steps / t_end,
@@ -327,10 +369,20 @@ def fresh(*flag, env=None):
 SPLASH_SCRIPT = os.path.join(os.path.dirname(__file__), "splishsplash_dam_break.py")
 
 
-def splishsplash_run(python, n_per_a, t_end_s, stiffness, dt, dt_max=5e-4, threads=2):
-    """One run of SPlisHSPlasH's WCSPH on the same dam break (``splishsplash_dam_break.py`` in the
-    interpreter ``python``, which has pysplishsplash) on ``threads`` OpenMP threads, with the
-    wheel's own GL libraries preloaded (the system's libGLX crashes its import)."""
+def _median_run(runs):
+    """The median of jaxsph runs by wall time, with every run's time and the simulated seconds per
+    wall second (with and without compiling)."""
+    row = sorted(runs, key=lambda r: r["wall_time_s"])[len(runs) // 2]
+    row.update(wall_time_s_runs=sorted(r["wall_time_s"] for r in runs),
+               simulated_s_per_wall_s=row["t_end_s"] / row["wall_time_s"],
+               simulated_s_per_wall_s_after_compile=row["t_end_s"] / row["run_time_s"])
+    return row
+
+
+def splishsplash_run(python, n_per_a, t_end_s, stiffness, dt, dt_max=5e-4, threads=2, method="wcsph"):
+    """One run of SPlisHSPlasH's WCSPH or DFSPH on the same dam break (``splishsplash_dam_break.py``
+    in the interpreter ``python``, which has pysplishsplash) on ``threads`` OpenMP threads, with
+    the wheel's own GL libraries preloaded (the system's libGLX crashes its import)."""
     import glob
     import subprocess
 
@@ -339,8 +391,8 @@ def splishsplash_run(python, n_per_a, t_end_s, stiffness, dt, dt_max=5e-4, threa
     libs = os.path.join(platlib, "pysplishsplash.libs")
     preload = sorted(glob.glob(os.path.join(libs, "libGLdispatch-*.so*")) + glob.glob(os.path.join(libs, "libGLX-*.so*")))
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "LD_PRELOAD": " ".join(preload)}
-    proc = subprocess.run([python, SPLASH_SCRIPT, "--n", str(n_per_a), "--t-end", str(t_end_s), "--stiffness",
-                           str(stiffness), "--dt", str(dt), "--dt-max", str(dt_max)],
+    proc = subprocess.run([python, SPLASH_SCRIPT, "--method", method, "--n", str(n_per_a), "--t-end", str(t_end_s),
+                           "--stiffness", str(stiffness), "--dt", str(dt), "--dt-max", str(dt_max)],
                           capture_output=True, text=True, check=True, env=env)
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -381,7 +433,7 @@ def numba_dam_break_median(python, n_per_a, t_end_s, repeats=3):
     return row
 
 
-PARTS = ("taylor_green", "taylor_green_3d", "sweep", "memory", "dam_break", "startup", "splishsplash")
+PARTS = ("taylor_green", "taylor_green_3d", "sweep", "memory", "dam_break", "startup", "splishsplash", "dfsph")
 
 
 def _memory(row) -> str:
@@ -488,11 +540,64 @@ def table(data) -> str:
                          f"{ref['wall_time_s']:.1f} s (median of {runs} s) | {ref['simulated_s_per_wall_s']:.3f} | "
                          f"{ref['particle_steps_per_s'] / 1e6:.2f} | {'yes' if ref['inside'] else 'no'} | "
                          f"{ref['front']:.2f} a |")
+        incompressible = ["| dx | code, method | particles (fluid + walls) | steps (mean dt) | wall time "
+                          "| simulated s per wall s | solver iterations per step (density, divergence) "
+                          "| mean compression at t = 1 s | front at t = 1 s |",
+                          "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for entry in data["splishsplash"].get("dfsph", []):
+            n = entry["n"]
+            for key in ("jaxsph", "jaxsph_wcsph"):
+                if key not in entry:
+                    continue
+                r = entry[key]
+                runs = ", ".join(f"{w:.1f}" for w in r["wall_time_s_runs"])
+                solver = r.get("solver")
+                counts = ("–" if not solver else f"{solver['density_iterations_mean']:.1f} (≤ "
+                          f"{solver['density_iterations_max']}), {solver['divergence_iterations_mean']:.1f}")
+                method = "DFSPH (`scheme=\"dfsph\"`)" if r["scheme"] == "dfsph" else "WCSPH (defaults)"
+                incompressible.append(
+                    f"| a/{n} | jaxsph {method} | {r['fluid']:,} + {r['particles'] - r['fluid']:,} | {r['steps']:,} "
+                    f"({r['t_end_s'] / r['steps']:.2g} s) | {r['wall_time_s']:.1f} s ({runs}; {r['compile_time_s']:.1f} s "
+                    f"compiling) | {r['simulated_s_per_wall_s']:.3f} ({r['simulated_s_per_wall_s_after_compile']:.3f} "
+                    f"after compiling) | {counts} | {100 * r['mean_compression']:.3f} % | {r['front']:.3f} a |")
+            r = entry["splishsplash"]
+            runs = ", ".join(f"{w:.1f}" for w in r["steps_wall_s_runs"])
+            incompressible.append(
+                f"| a/{n} | SPlisHSPlasH DFSPH | {r['fluid']:,} + {r['boundary']:,} | {r['steps']:,} "
+                f"({r['t_end_s'] / r['steps']:.2g} s) | {r['steps_wall_s']:.1f} s ({runs}; steps only) | "
+                f"{r['simulated_s_per_wall_s']:.3f} | – | {100 * r.get('mean_compression', float('nan')):.3f} % | "
+                f"{r['front']:.3f} a |")
+        dfsph = ("" if len(incompressible) == 2 else
+                 "\n\nThe incompressible schemes, same run: jaxsph's DFSPH (`dam_break(scheme=\"dfsph\")`, three "
+                 "fresh processes each, median) and SPlisHSPlasH's DFSPH (its defaults: 0.01 % density error, "
+                 "0.1 % divergence error, CFL factor 0.5, dt ≤ 0.005 s; median of three runs of its steps), with "
+                 "jaxsph's WCSPH at a/100 (one run). The compression is the fluid's mean max(ρ/ρ0 − 1, 0):\n\n"
+                 + "\n".join(incompressible))
         splash = ("\n\nAgainst SPlisHSPlasH (`--only splishsplash --splash-python PYTHON`, PYTHON an interpreter "
                   "with `pysplishsplash`): the dam break at dx = a/33 to t = 1 s, through the far-wall impact, "
                   "SPlisHSPlasH's WCSPH with jaxsph's Tait stiffness B = ρ0c0²/7 (the same sound speed; it "
                   "clamps ρ at ρ0, so its fluid is never in tension; one layer of boundary particles, "
-                  "no viscosity), 2 OpenMP threads, the median of three runs of its steps:\n\n" + "\n".join(lines))
+                  "no viscosity), 2 OpenMP threads, the median of three runs of its steps:\n\n" + "\n".join(lines)
+                  + dfsph)
+    own = ""
+    if "dfsph" in data:
+        d = data["dfsph"]
+        r2, r3, mem = d["dam_break_2d"], d["dam_break_3d"], d["gradient_memory"]
+        runs = ", ".join(f"{w:.1f}" for w in r2["wall_time_s_runs"])
+        own = ("\n\nDFSPH's own cases (`--only dfsph`):\n\n| case | particles | steps | wall time | solver iterations "
+               "per step (density, divergence) | M particle-steps/s | peak memory |\n| --- | --- | --- | --- | --- | --- | --- |\n"
+               f"| dam break 2D, dx = a/{round(1 / r2['dx_over_a'])}, to T = {r2['T_end']:g} | {r2['particles']:,} | "
+               f"{r2['steps']:,} | {r2['wall_time_s']:.1f} s (median of {runs} s, fresh processes; "
+               f"{r2['compile_time_s']:.1f} s compiling) | {r2['solver']['density_iterations_mean']:.1f}, "
+               f"{r2['solver']['divergence_iterations_mean']:.1f} | {r2['particle_steps_per_s'] / 1e6:.2f} | {_memory(r2)} |\n"
+               f"| dam break 3D, dx = a/{round(1 / r3['dx_over_a'])}, to t = {r3['t_end_s']:g} s | {r3['particles']:,} | "
+               f"{r3['steps']:,} | {r3['wall_time_s']:.1f} s ({r3['compile_time_s']:.1f} s compiling) | "
+               f"{r3['solver']['density_iterations_mean']:.1f}, {r3['solver']['divergence_iterations_mean']:.1f} | "
+               f"{r3['particle_steps_per_s'] / 1e6:.3f} | {_memory(r3)} |\n\n"
+               f"The gradient of a {mem['steps']:,}-step DFSPH rollout (dam break, {mem['particles']:,} particles, "
+               f"{mem['solver_iterations']} iterations per solve) needs {mem['temp_bytes']['checkpoint'] / 2**20:.1f} MiB "
+               f"of temporary memory with per-block checkpointing (a block of {mem['save_every']} steps) and "
+               f"{mem['temp_bytes']['no_checkpoint'] / 2**20:.1f} MiB without.")
     machine = f"{info['cpus']} CPU cores ({info['machine']}, JAX {info['jax']}, backend {info['backend']})"
     return (f"On {machine}; each table is one run of its part of `python experiments/benchmark.py` "
             "(stored in `experiments/results/benchmark.json`). 2D Taylor–Green (`--only taylor_green`): warm "
@@ -512,7 +617,7 @@ def table(data) -> str:
             "three runs):\n\n" + "\n".join(dams)
             + "\n\n3D Taylor–Green (`--only taylor_green_3d`: warm steps, the medians of three runs of N and "
             "of 2N steps, a fresh process per size), with the process's peak memory and the numba step run "
-            "right after each size:\n\n" + "\n".join(tgv3) + startup + splash)
+            "right after each size:\n\n" + "\n".join(tgv3) + startup + splash + own)
 
 
 def main(argv=None):
@@ -529,6 +634,8 @@ def main(argv=None):
     parser.add_argument("--taylor-green-3d", type=int, metavar="N", help=argparse.SUPPRESS)
     parser.add_argument("--dam-break-2d", nargs=3, metavar=("N", "CFL", "SKIN"), help=argparse.SUPPRESS)
     parser.add_argument("--t-end-s", type=float, help=argparse.SUPPRESS)
+    parser.add_argument("--scheme", default="wcsph", help=argparse.SUPPRESS)
+    parser.add_argument("--dam-break-3d-dfsph", type=int, metavar="N", help=argparse.SUPPRESS)
     parser.add_argument("--splash-python", metavar="PYTHON",
                         help="an interpreter with pysplishsplash: `--only splishsplash` runs SPlisHSPlasH's WCSPH "
                              "on the dam break at a/33 to t = 1 s beside jaxsph's")
@@ -540,6 +647,9 @@ def main(argv=None):
     if args.dam_break_3d:
         print(json.dumps(bench_dam_break_3d(args.dam_break_3d)))
         return
+    if args.dam_break_3d_dfsph:
+        print(json.dumps(bench_dam_break_3d_dfsph(args.dam_break_3d_dfsph)))
+        return
     if args.taylor_green_3d:
         nx = args.taylor_green_3d
         print(json.dumps(bench_tgv_3d(nx, n_steps=max(4, int(8e6 / nx**3)))))
@@ -547,7 +657,8 @@ def main(argv=None):
     if args.dam_break_2d:
         n, cfl, skin = args.dam_break_2d
         print(json.dumps(bench_dam_break_2d(int(n), cfl=None if cfl == "default" else float(cfl),
-                                            skin=None if skin == "default" else float(skin), t_end_s=args.t_end_s)))
+                                            skin=None if skin == "default" else float(skin), t_end_s=args.t_end_s,
+                                            scheme=args.scheme)))
         return
     parts = args.only or PARTS
     data = {}
@@ -703,8 +814,52 @@ def main(argv=None):
             ref = row["numba_same_scheme"]
             print(f"numba step of jaxsph's scheme: {ref['steps']} steps in {ref['wall_time_s']:.1f} s, "
                   f"{ref['simulated_s_per_wall_s']:.3f} simulated s per wall s", flush=True)
+        # Both incompressible solvers at a/33 and a/100 (jaxsph's WCSPH beside them at a/100):
+        # three runs of each at a/33, at a/100 one of jaxsph's WCSPH and three of each DFSPH.
+        row["dfsph"] = []
+        for n in (33, 100):
+            entry = dict(n=n)
+            runs = [fresh("--dam-break-2d", str(n), "default", "default", "--t-end-s", "1.0", "--scheme", "dfsph")
+                    for _ in range(3)]
+            entry["jaxsph"] = _median_run(runs)
+            runs = [splishsplash_run(args.splash_python, n, 1.0, 0.0, 0.0, dt_max=0.005, method="dfsph")
+                    for _ in range(3)]
+            entry["splishsplash"] = sorted(runs, key=lambda r: r["steps_wall_s"])[1]
+            entry["splishsplash"].update(steps_wall_s_runs=sorted(r["steps_wall_s"] for r in runs))
+            if n != 33:
+                entry["jaxsph_wcsph"] = _median_run([fresh("--dam-break-2d", str(n), "default", "default",
+                                                           "--t-end-s", "1.0")])
+            for name in ("jaxsph", "jaxsph_wcsph"):
+                if name in entry:
+                    r = entry[name]
+                    print(f"jaxsph {r['scheme']} a/{n} to t = 1 s: {r['wall_time_s']:.1f} s ({r['compile_time_s']:.1f} s "
+                          f"compiling), {r['steps']} steps, {r['simulated_s_per_wall_s']:.3f} simulated s per wall s "
+                          f"({r['simulated_s_per_wall_s_after_compile']:.3f} after compiling), front {r['front']:.3f}",
+                          flush=True)
+            r = entry["splishsplash"]
+            print(f"SPlisHSPlasH DFSPH a/{n}: {r['steps']} steps in {r['steps_wall_s']:.1f} s, "
+                  f"{r['simulated_s_per_wall_s']:.3f} simulated s per wall s, front {r['front']:.3f}", flush=True)
+            row["dfsph"].append(entry)
         machine_reference(row)
         store("splishsplash", row)
+    if "dfsph" in parts:
+        # The incompressible scheme's own targets: the 2D dam break at a/50 to T = 3 (three fresh
+        # processes), the 3D dam break at a/30, and the memory of a 1,000-step reverse pass.
+        row = dict(dam_break_2d=_median_run([fresh("--dam-break-2d", "25" if args.quick else "50", "default",
+                                                    "default", "--scheme", "dfsph") for _ in range(3)]))
+        r = row["dam_break_2d"]
+        print(f"DFSPH dam break a/{round(1 / r['dx_over_a'])} to T = {r['T_end']:g}: {r['wall_time_s']:.1f} s (runs "
+              f"{', '.join(f'{w:.1f}' for w in r['wall_time_s_runs'])}; {r['compile_time_s']:.1f} s compiling), "
+              f"{r['steps']} steps", flush=True)
+        row["dam_break_3d"] = fresh("--dam-break-3d-dfsph", "15" if args.quick else "30")
+        r = row["dam_break_3d"]
+        print(f"DFSPH dam break 3D a/{round(1 / r['dx_over_a'])}: {r['particles']} particles, "
+              f"{r['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, peak memory {_memory(r)}", flush=True)
+        row["gradient_memory"] = dfsph_gradient_memory()
+        r = row["gradient_memory"]["temp_bytes"]
+        print(f"grad of a 1,000-step DFSPH rollout: temporary memory {r['checkpoint'] / 2**20:.1f} MiB with "
+              f"per-block checkpointing, {r['no_checkpoint'] / 2**20:.1f} MiB without", flush=True)
+        store("dfsph", row)
     print(f"wrote {args.out}")
 
 

@@ -2,8 +2,9 @@
 
     python experiments/dam_break_convergence.py                 # a/20, a/40, a/80 to T = 5
     python experiments/dam_break_convergence.py --ladder 10 20 40
+    python experiments/dam_break_convergence.py --scheme dfsph  # the incompressible scheme's scene
 
-The default `dam_break` scene at three resolutions n, 2n, 4n. Two histories are compared:
+The default `dam_break` scene (or ``dam_break(scheme="dfsph")``) at three resolutions n, 2n, 4n. Two histories are compared:
 the surge front Z(T) = x_front/a for T <= 2.5, and the pressure on the far wall at 0.1
 column heights (`meta["pressure_probes"][0]`, Shepard-interpolated from the fluid) for
 3 <= T <= 5, smoothed over ΔT = 0.2 (a moving mean; the raw WCSPH signal carries acoustic
@@ -11,7 +12,8 @@ noise that does not converge pointwise). For each history the RMS changes betwee
 successive resolutions give the observed order p = log2(‖f_n − f_2n‖ / ‖f_2n − f_4n‖) and the
 Richardson extrapolation f_∞ = f_4n + (f_4n − f_2n)/(2^p − 1), drawn where p >= 0.5.
 
-Writes experiments/results/dam_break_convergence.{csv,png}; prints the orders.
+Writes experiments/results/dam_break_convergence.{csv,png} (``_dfsph`` added to the names for
+DFSPH); prints the orders.
 """
 
 from __future__ import annotations
@@ -32,9 +34,9 @@ T_FRONT = np.linspace(0.0, 2.5, 26)
 T_WALL = np.linspace(3.0, 5.0, 41)
 
 
-def histories(n, t_end=5.0, frames=101):
+def histories(n, t_end=5.0, frames=101, scheme="wcsph"):
     """Front Z(T_FRONT) and smoothed far-wall pressure p/(ρ0 g a)(T_WALL) at dx = a/n."""
-    scene = js.scenes.dam_break(dx=1.0 / n)
+    scene = js.scenes.dam_break(dx=1.0 / n, scheme=scheme)
     ts = scene.meta["time_scale"]
     res = js.simulate(scene, t_end=t_end * ts, n_frames=frames, progress=False)
     T = np.asarray(res.frames.t) / ts
@@ -68,11 +70,13 @@ def order_and_limit(f):
 def main(argv=None):
     parser = argparse.ArgumentParser(description="dam-break convergence against Richardson extrapolation")
     parser.add_argument("--ladder", type=int, nargs=3, default=[20, 40, 80])
+    parser.add_argument("--scheme", choices=("wcsph", "dfsph"), default="wcsph")
     parser.add_argument("--no-plot", action="store_true")
     args = parser.parse_args(argv)
+    suffix = "" if args.scheme == "wcsph" else f"_{args.scheme}"
     fronts, walls = [], []
     for n in args.ladder:
-        front, wall, res = histories(n)
+        front, wall, res = histories(n, scheme=args.scheme)
         fronts.append(front)
         walls.append(wall)
         print(f"a/{n}: {res.state.n} particles, {res.steps} steps, {res.wall_time:.0f} s, {res.status.message}",
@@ -83,7 +87,7 @@ def main(argv=None):
         out[name] = limit
         print(f"{name}: RMS changes {c1:.4f} (a/{args.ladder[0]} → a/{args.ladder[1]}), {c2:.4f} "
               f"(a/{args.ladder[1]} → a/{args.ladder[2]}), observed order {p:.2f}")
-    path = os.path.join(RESULTS, "dam_break_convergence.csv")
+    path = os.path.join(RESULTS, f"dam_break_convergence{suffix}.csv")
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["history", "T"] + [f"a/{n}" for n in args.ladder] + ["richardson"])
@@ -99,6 +103,7 @@ def main(argv=None):
         import matplotlib.pyplot as plt
 
         fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+        fig.suptitle(f"dam break, {args.scheme.upper()}: convergence with resolution", fontsize=10)
         T_mm, Z_mm = js.scenes.martin_moyce_front()
         for n, f, g in zip(args.ladder, fronts, walls):
             a.plot(T_FRONT, f, "-", label=f"a/{n}")
@@ -110,7 +115,7 @@ def main(argv=None):
         a.set_xlabel("T"), a.set_ylabel("Z = x_front / a"), a.legend(fontsize=8), a.set_xlim(0, 2.5)
         b.set_xlabel("T"), b.set_ylabel("p / (ρ0 g a) at 0.1 column heights, ΔT = 0.2 mean"), b.legend(fontsize=8)
         fig.tight_layout()
-        png = os.path.join(RESULTS, "dam_break_convergence.png")
+        png = os.path.join(RESULTS, f"dam_break_convergence{suffix}.png")
         with atomic_path(png) as tmp:
             fig.savefig(tmp, dpi=110, format="png")
         print(f"wrote {png}")

@@ -11,7 +11,7 @@ Three scenes with a known answer:
 
 Each variant changes one choice of the scene's reference method (kernel with its usual
 support, density method, δ-SPH, shifting, viscosity form, time-step rule, integrator,
-float64). Each case runs twice:
+float64; for the dam break also the incompressible DFSPH scheme). Each case runs twice:
 the wall time is the second, warm run's; the first call's extra time (tracing, lowering and
 compiling the program) is reported apart. For each scene the plot shows error
 against wall time, one line per variant through its resolutions, with the Pareto front (no
@@ -57,7 +57,9 @@ def _poiseuille(n, kernel="cubic_spline", h_over_dx=2.0, density="summation", vi
 
 
 def _dam(n, kernel="wendland_c2", h_over_dx=3.0, density="continuity", diffusion=True, shifting=False,
-         integrator="leapfrog", time_step="adaptive", dtype=np.float32):
+         integrator="leapfrog", time_step="adaptive", dtype=np.float32, scheme="wcsph"):
+    if scheme == "dfsph":  # the scene's own DFSPH model (cubic spline at h = 2dx, summation density)
+        return js.scenes.dam_break(dx=1.0 / n, scheme="dfsph", dtype=dtype)
     model = js.Model(kernel=kernel, density=density, eos="tait", viscosity="none", artificial_viscosity="monaghan",
                      integrator=integrator, walls="no_slip", wall_suction=False, gravity=True,
                      density_diffusion=diffusion, particle_shifting=shifting, time_step=time_step)
@@ -98,6 +100,7 @@ VARIANTS = {
         "one dt from the initial state": dict(time_step="initial"),
         "symplectic Euler": dict(integrator="symplectic_euler"),
         "float64": dict(dtype=np.float64),
+        "DFSPH (incompressible: cubic spline h=2dx, summation, alpha 0.075, f32)": dict(scheme="dfsph"),
     },
 }
 BUILD = {"taylor_green": _tgv, "poiseuille": _poiseuille, "dam_break": _dam}

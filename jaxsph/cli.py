@@ -11,7 +11,9 @@
 argument wins over a leaf of the same name, and a name that is both a `Params` leaf and a
 `Model` field (``gravity``) must say which with ``params.`` or ``model.``
 (``--set model.gravity=False``, ``--set params.gravity=[0,-9.81]``). Values are Python literals
-(numbers, strings, True/False, lists; also inf and nan). A run writes ``trajectory.h5``, a
+(numbers, strings, True/False, lists; also inf and nan). ``--set model.scheme=dfsph`` on a
+scene that takes a ``scheme`` argument (the dam break, the tank) makes the scene's DFSPH
+model rather than changing the scheme of its WCSPH one. A run writes ``trajectory.h5``, a
 ParaView series ``vtu/frame.pvd``, PNG snapshots and ``movie.mp4`` to the output folder and
 prints a one-line summary. A folder that holds an earlier run is refused unless
 ``--overwrite`` (which removes that run's files first) or ``--checkpoint`` resumes it.
@@ -123,6 +125,8 @@ def _build_scene(name, settings):
             if value is None:
                 raise UsageError(f"--set dtype={text}: dtype must be float32 or float64")
         where[bare] = value
+    if "scheme" in model and "scheme" in scene_args:
+        kwargs.setdefault("scheme", model.pop("scheme"))  # the scene picks the scheme's own model
     if kwargs.get("dtype") is np.float64:
         import jax
 

@@ -50,6 +50,7 @@ class Carry:
     dt_max: jax.Array
     retired: jax.Array
     crossed: jax.Array
+    fail_value: jax.Array
 
 
 def update_neighbors(sp):
@@ -72,7 +73,7 @@ def blank_carry(model, state, nbrs, zones: int = 0) -> Carry:
         step=full((), of=np.int32), status=full((), of=np.int32),
         fail_step=full((), -1, np.int32), fail_particle=full((), -1, np.int32),
         limit=full((), np.inf), dt_min=full((), np.inf), dt_max=full(()), retired=full((), of=np.int32),
-        crossed=full((zones,)),
+        crossed=full((zones,)), fail_value=full((), np.nan),
     )
 
 
@@ -124,8 +125,8 @@ def retire(sp, state, params, retired):
 
 
 def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry):
-    """Status bits of a new state, the first particle to blame (-1 if none) and the state's
-    stability limit; ``escaped`` ``[n]`` marks the particles whose retirement passed
+    """Status bits of a new state, the first particle to blame (-1 if none), the state's
+    stability limit and the value the scheme's own check measured (nan without one); ``escaped`` ``[n]`` marks the particles whose retirement passed
     ``Params.max_retired`` (`StatusFlag.ESCAPE`); ``dry``: an inflow found no free slot
     (`StatusFlag.POOL`; False without zones)."""
     fluid = state.kind == FLUID
@@ -159,7 +160,13 @@ def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry):
         bits = bits | jnp.where(dry, int(StatusFlag.POOL), 0)
     bits = bits.astype(jnp.int32)
     particle = jnp.where(first < n, first, -1).astype(jnp.int32)
-    return bits, particle, limit
+    value = jnp.full((), jnp.nan, state.x.dtype)
+    if scheme.check is not None:
+        own_bits, own_particle, own_value = scheme.check(own, params)
+        particle = jnp.where((particle < 0) & (own_bits != 0), own_particle, particle).astype(jnp.int32)
+        value = jnp.where(own_bits != 0, own_value, value).astype(state.x.dtype)
+        bits = bits | own_bits
+    return bits, particle, limit, value
 
 
 def make_step(model, sp, neighbor_update=None, rows=None):
@@ -181,7 +188,7 @@ def make_step(model, sp, neighbor_update=None, rows=None):
         if zone_step is not None:
             state, crossed, dry = zone_step(state, nbrs.idx, carry.crossed, params, carry.t + dt, dt)
         state, retired, escaped = retire(sp, state, params, carry.retired)
-        bits, particle, limit = _check(model, scheme, state, own, nbrs, params, dt, escaped, dry)
+        bits, particle, limit, value = _check(model, scheme, state, own, nbrs, params, dt, escaped, dry)
         bits = jnp.where(active, bits, 0)
         proposed = dataclasses.replace(
             carry, state=state, scheme=own, nbrs=nbrs,
@@ -207,6 +214,7 @@ def make_step(model, sp, neighbor_update=None, rows=None):
             status=carry.status | jnp.where(frozen, 0, bits),
             fail_step=jnp.where(first, carry.step, carry.fail_step),
             fail_particle=jnp.where(first, particle, carry.fail_particle),
+            fail_value=jnp.where(first, value, carry.fail_value).astype(carry.fail_value.dtype),
         )
 
     return step

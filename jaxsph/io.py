@@ -28,7 +28,7 @@ import numpy as np
 from jaxsph.errors import ConfigError
 from jaxsph.files import _temporary_file, atomic_path, check_writable, remove_stale_temporaries  # noqa: F401
 from jaxsph.model import Model, Params, State
-from jaxsph.results import Frames, Result, SweepResult
+from jaxsph.results import Frames, Result, SweepResult, solver_attrs
 from jaxsph.status import Status
 
 __all__ = [
@@ -215,7 +215,8 @@ def save_result(path, result):
                      retired=None if result.retired is None else result.retired[k],
                      zone_mass=None if result.zone_mass is None else result.zone_mass[k],
                      m=None if f.m is None else f.m[k])
-        w.close(status=result.status.code, steps=result.steps, dt=result.dt, wall_time=result.wall_time)
+        w.close(status=result.status.code, steps=result.steps, dt=result.dt, wall_time=result.wall_time,
+                **solver_attrs(result.solver))
 
 
 def _model_of(result):
@@ -250,8 +251,14 @@ def load_result(path):
                                         particle=int(attrs.get("fail_particle", -1))),
         steps=int(attrs.get("steps", 0)), dt=float(attrs.get("dt", 0.0)), wall_time=float(attrs.get("wall_time", 0.0)),
         compile_time=0.0, compile_count=0, neighbor_regrowths=0, state=state, params=params, scene=None,
-        retired=retired, zone_mass=zone_mass,
+        retired=retired, zone_mass=zone_mass, solver=_solver_of(attrs),
     )
+
+
+def _solver_of(attrs) -> dict | None:
+    """`Result.solver` from a file's ``solver_<name>`` attributes (None where it has none)."""
+    solver = {name[len("solver_"):]: value for name, value in attrs.items() if name.startswith("solver_")}
+    return solver or None
 
 
 # Per-member datasets of a sweep file beside its frames (`SweepWriter`), with their dtypes.
@@ -267,7 +274,7 @@ class SweepWriter:
     size (``x, v [B, F, n, d]``, ``rho, p, frame_kind [B, F, n]``, ``valid, retired [B, F]``
     and per member ``status``, ``fail_step``, ``fail_time``, ``fail_particle``, ``steps``,
     ``dt``, ``dt_min``, ``dt_max``; with ``zones`` > 0 also ``frame_m [B, F, n]`` and
-    ``zone_mass [B, F, Z]``), and `write` fills the rows of a batch of members as the
+    ``zone_mass [B, F, Z]``; for a scheme with solver counts ``solver_<name> [B]``), and `write` fills the rows of a batch of members as the
     sweep finishes it (flushed each time), so the sweep holds no more than one batch in memory.
     `close` writes the run's attributes and renames the file onto ``path``; a crash leaves
     ``path`` as it was. `load_sweep` reads it back as a `SweepResult`.
@@ -278,6 +285,7 @@ class SweepWriter:
         self._path = os.fspath(path)
         self._ctx = atomic_path(self._path)
         self._tmp = self._ctx.__enter__()
+        self._count = int(count)
         f = self._file = h5py.File(self._tmp, "w")
         t = np.asarray(t, float)
         frames = len(t)
@@ -311,6 +319,10 @@ class SweepWriter:
         if "zone_mass" in f:
             f["frame_m"][rows] = part["m"]
             f["zone_mass"][rows] = part["zone_mass"]
+        for name in (key for key in part if key.startswith("solver_")):  # a scheme's solver counts [B]
+            if name not in f:
+                f.create_dataset(name, shape=(self._count,), dtype=np.float64, fillvalue=np.nan)
+            f[name][rows] = part[name]
         f.flush()
 
     def close(self, **attrs) -> None:
@@ -341,6 +353,7 @@ def load_sweep(path) -> SweepResult:
                             m=f["frame_m"][()] if "frame_m" in f else None)
             members = {name: f[name][()] for name in SWEEP_MEMBER_FIELDS}
             zone_mass = f["zone_mass"][()] if "zone_mass" in f else None
+            solver = {name[len("solver_"):]: f[name][()] for name in f if name.startswith("solver_")} or None
             params, kind, attrs = _read_params(f["params"]), f["kind"][()], dict(f.attrs)
     except (OSError, KeyError) as err:
         raise ConfigError(f"{os.fspath(path)!r} is not a readable jaxsph sweep file: {err}") from None
@@ -350,7 +363,7 @@ def load_sweep(path) -> SweepResult:
         frames=frames, valid=members["valid"], params=params, status=status, steps=members["steps"],
         dt=members["dt"], wall_time=float(attrs.get("wall_time", 0.0)), compile_time=0.0, compile_count=0,
         neighbor_regrowths=int(attrs.get("neighbor_regrowths", 0)), kind=kind, dt_min=members["dt_min"],
-        dt_max=members["dt_max"], retired=members["retired"], zone_mass=zone_mass,
+        dt_max=members["dt_max"], retired=members["retired"], zone_mass=zone_mass, solver=solver,
     )
 
 

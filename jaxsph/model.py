@@ -38,7 +38,7 @@ __all__ = [
 ]
 
 EOS_CHOICES = ("ideal_gas", "linear", "tait")
-SCHEME_CHOICES = ("wcsph",)
+SCHEME_CHOICES = ("wcsph", "dfsph")
 INTEGRATORS = ("leapfrog", "symplectic_euler")
 TIME_STEPS = ("initial", "adaptive")
 DENSITY_VELOCITIES = ("moving", "fluid")
@@ -133,7 +133,17 @@ class Model:
         times; or ``"initial"``, one fixed dt from the stability limits of the initial state,
         lowered to divide the frame interval. `rollout` always takes a fixed step.
       scheme: the time-stepping scheme (`jaxsph.schemes`): ``"wcsph"``, weakly compressible
-        SPH, p = EOS(ρ), advanced by ``integrator`` under the acoustic time-step limit.
+        SPH, p = EOS(ρ), advanced by ``integrator`` under the acoustic time-step limit; or
+        ``"dfsph"``, incompressible divergence-free SPH (`jaxsph.schemes.dfsph`): the
+        pressure from two iterative solves a step, the step from the flow speed
+        (``Params.cfl_velocity``), summation density; ``integrator``, ``density`` and
+        ``eos`` are not used by its step (the EOS gives the scene's initial pressure).
+      solver_iterations: DFSPH's iterations per solve: 0 (the default) iterates until the
+        tolerance (``Params.solver_tolerance``, ``divergence_tolerance``) within
+        ``Params.min_iterations`` .. ``max_iterations``, under `lax.while_loop`, which
+        reverse-mode differentiation cannot go through; K > 0 runs exactly K iterations (a
+        fixed loop: `rollout` under `jax.grad`), and a density solve still above its
+        tolerance after them sets `StatusFlag.SOLVER`.
     """
 
     dim: int = 2
@@ -153,6 +163,7 @@ class Model:
     artificial_viscosity: str = "none"
     density_velocity: str = "moving"
     scheme: str = "wcsph"
+    solver_iterations: int = 0
 
     def __post_init__(self):
         # Model is static (never a pytree), so host-side validation here is safe.
@@ -197,6 +208,17 @@ class Model:
         if self.transport_velocity and self.particle_shifting:
             raise ConfigError("Model: choose transport_velocity or particle_shifting, not both")
         object.__setattr__(self, "scheme", _choice("scheme", self.scheme, SCHEME_CHOICES))
+        count = self.solver_iterations
+        if isinstance(count, (bool, np.bool_)) or not isinstance(count, (int, np.integer)) or count < 0:
+            raise ConfigError(f"Model.solver_iterations: must be an integer >= 0, got {count!r}")
+        if count and self.scheme != "dfsph":
+            raise ConfigError(f"Model.solver_iterations: a fixed iteration count is for scheme 'dfsph', "
+                              f"got scheme {self.scheme!r}")
+        if self.scheme == "dfsph":
+            if self.density != "summation":
+                raise ConfigError(f"Model.density: scheme 'dfsph' takes the density by summation, got {self.density!r}")
+            if self.shifting is not None:
+                raise ConfigError(f"Model.scheme: 'dfsph' has no drift correction, got {self.shifting!r} on")
 
     def replace(self, **changes) -> Model:
         """A copy with the named fields changed (validated again)."""
@@ -246,7 +268,8 @@ class Params:
       shift_coefficient: A of Fickian particle shifting (``particle_shifting="fickian"``).
       u_ref: reference speed U of the δ⁺-SPH shifting (Ma = U/c0, Sun et al. 2017: the
         largest speed the flow is expected to reach); 0 takes the largest particle speed of
-        each step instead, which is not differentiable where two particles tie for it.
+        each step instead, which is not differentiable where two particles tie for it. Also
+        the floor of the flow speed in DFSPH's time step (``cfl_velocity``).
       alpha, beta: artificial-viscosity coefficients (``monaghan``, ``simplified``).
       nu: kinematic viscosity ν (m²/s) for ``morris``, ``morris_normalised`` and ``laplacian``.
       eps: regulariser ε in r² + ε h².
@@ -267,6 +290,17 @@ class Params:
       t_ramp: the inflow's start-up time (s): its speed rises as ½(1 − cos(π t/t_ramp))
         until then; 0 starts it at full speed.
       p_out: the pressure an outflow zone prescribes (Pa, as the EOS gives it).
+      cfl_velocity: the Courant number of ``Model(scheme="dfsph")`` on the flow speed:
+        dt <= cfl_velocity·h / max(|v|max, u_ref, sqrt(|g| h)) (0.1 of h = 2·dx is
+        SPlisHSPlasH's 0.2 of a particle diameter).
+      solver_tolerance: the DFSPH density solve's tolerance: the mean over the fluid of the
+        compression left, max(ρ* − ρ0, 0)/ρ0 (1e-4 is SPlisHSPlasH's 0.01 %).
+      divergence_tolerance: the divergence solve's: the mean of max(Dρ/Dt, 0)·dt/ρ0.
+      min_iterations, max_iterations: each solve's iteration bounds (whole numbers); a
+        density solve that reaches ``max_iterations`` above its tolerance stops the run
+        with `StatusFlag.SOLVER`.
+      relaxation: the Jacobi iterations' ω, in (0, 1].
+      warm_start: the fraction of the last step's pressure each solve starts from, in [0, 1].
     """
 
     h: Any = 0.04
@@ -295,6 +329,13 @@ class Params:
     u_in: Any = 0.0
     t_ramp: Any = 0.0
     p_out: Any = 0.0
+    cfl_velocity: Any = 0.1
+    solver_tolerance: Any = 1e-4
+    divergence_tolerance: Any = 1e-3
+    min_iterations: Any = 2.0
+    max_iterations: Any = 100.0
+    relaxation: Any = 1.0
+    warm_start: Any = 0.5
 
     def astype(self, dtype) -> Params:
         """All leaves as ``dtype`` arrays (the working dtype of the positions), by `as_device`."""

@@ -61,6 +61,9 @@ class Result:
       state: the final `State` (device arrays).
       params: the `Params` used (in the working dtype).
       scene: the input scene.
+      solver: a scheme's solver counts over the run (None for WCSPH): for DFSPH
+        ``steps``, ``density_iterations_mean`` / ``_max``, ``divergence_iterations_mean`` /
+        ``_max`` and ``density_error_mean`` (the density solve's mean error at its end).
     """
 
     frames: Frames
@@ -79,6 +82,7 @@ class Result:
     dt_max: float = float("nan")
     retired: np.ndarray | None = None
     zone_mass: np.ndarray | None = None
+    solver: dict | None = None
 
 
 @jax.tree_util.register_dataclass
@@ -118,6 +122,8 @@ class SweepResult:
       retired: fluid particles retired by each frame, per member ``[B, F]`` (int).
       zone_mass: the mass through each open-boundary zone's face by each frame, per member
         ``[B, F, Z]`` (None without zones; ``frames.m`` then holds each frame's masses).
+      solver: a scheme's solver counts per member, each ``[B]`` (`Result.solver`'s keys;
+        None for WCSPH).
     """
 
     frames: Frames
@@ -135,6 +141,7 @@ class SweepResult:
     dt_max: np.ndarray | None = None
     retired: np.ndarray | None = None
     zone_mass: np.ndarray | None = None
+    solver: dict | None = None
 
 
 def dt_words(dt: float, dt_min: float, dt_max: float) -> str:
@@ -146,9 +153,24 @@ def dt_words(dt: float, dt_min: float, dt_max: float) -> str:
     return f"{low}-{high} s (mean {dt:.4g} s)"
 
 
-def decode_status(code, fail_step, t, fail_particle) -> Status:
-    """The `Status` of a carry's sticky bits, first failing step, clock and particle (host
-    values); the time is the clock of the frozen state, nan when nothing failed."""
+def solver_summary(scheme, own) -> dict | None:
+    """A scheme's solver counts of a final carry state (`Result.solver`), as host numbers
+    (arrays with a member axis for a sweep's carries); None for a scheme without them."""
+    if scheme.summary is None:
+        return None
+    summary = scheme.summary(jax.device_get(own))
+    return {name: (value.item() if np.ndim(value) == 0 else np.asarray(value)) for name, value in summary.items()}
+
+
+def solver_attrs(solver: dict | None) -> dict:
+    """`Result.solver` as HDF5 attributes (``solver_<name>``)."""
+    return {} if not solver else {f"solver_{name}": value for name, value in solver.items()}
+
+
+def decode_status(code, fail_step, t, fail_particle, fail_value=float("nan")) -> Status:
+    """The `Status` of a carry's sticky bits, first failing step, clock, particle and the
+    value a scheme's check measured (host values); the time is the clock of the frozen
+    state, nan when nothing failed."""
     failed = int(code) & FAILURE_MASK
     return Status(code=failed, step=int(fail_step), time=float(t) if failed else float("nan"),
-                  particle=int(fail_particle))
+                  particle=int(fail_particle), value=float(fail_value) if failed else float("nan"))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 
 __all__ = ["FAILURE_MASK", "Status", "StatusFlag"]
 
@@ -23,6 +24,7 @@ class StatusFlag(enum.IntFlag):
     NEIGHBOR_OVERFLOW = 16
     STEP_LIMIT = 32
     POOL = 64
+    SOLVER = 128
 
     @property
     def message(self) -> str:
@@ -38,11 +40,12 @@ _MESSAGES = {
     StatusFlag.STEP_LIMIT: "the adaptive time step collapsed: max_steps steps did not reach the frame time",
     StatusFlag.POOL: "the inflow found no free particle slot (PAD) for a new buffer particle, or the buffers "
                      "hold more particles than the zone step reads; make the scene with more spare slots",
+    StatusFlag.SOLVER: "the pressure solve reached Params.max_iterations without meeting Params.solver_tolerance",
 }
 
 # Bits that end a run; an overflow only asks the host to grow the list and rerun the chunk.
 FAILURE_MASK = int(StatusFlag.NONFINITE | StatusFlag.DENSITY | StatusFlag.ESCAPE | StatusFlag.TIMESTEP
-                   | StatusFlag.STEP_LIMIT | StatusFlag.POOL)
+                   | StatusFlag.STEP_LIMIT | StatusFlag.POOL | StatusFlag.SOLVER)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,12 +57,15 @@ class Status:
       step: first failing step (-1 if none).
       time: simulated time at the start of that step (nan if none).
       particle: first failing particle (-1 if none).
+      value: what a scheme's own check measured at the failure (`StatusFlag.SOLVER`: the
+        mean density error the solve reached; nan otherwise).
     """
 
     code: int
     step: int = -1
     time: float = float("nan")
     particle: int = -1
+    value: float = float("nan")
 
     @property
     def flags(self) -> list[StatusFlag]:
@@ -73,7 +79,13 @@ class Status:
     def message(self) -> str:
         if self.ok:
             return "ok"
-        return "; ".join(f.message for f in self.flags if f & FAILURE_MASK)
+        words = []
+        for flag in self.flags:
+            if flag & FAILURE_MASK:
+                detail = (f" (the mean density error reached {self.value:.3g})"
+                          if flag == StatusFlag.SOLVER and math.isfinite(self.value) else "")
+                words.append(flag.message + detail)
+        return "; ".join(words)
 
     def __str__(self) -> str:
         return self.message

@@ -14,15 +14,17 @@ from jaxsph import schemes
 from jaxsph.schemes import wcsph
 
 
-def test_names_resolve_to_the_wcsph_entries():
+def test_names_resolve_to_the_scheme_entries():
     assert schemes.resolve(js.Model()) is schemes.SCHEMES["wcsph_leapfrog"]
     assert schemes.resolve(js.Model(integrator="symplectic_euler")) is schemes.SCHEMES["wcsph_symplectic_euler"]
+    assert schemes.resolve(js.Model(density="summation", scheme="dfsph")) is schemes.SCHEMES["dfsph"]
     assert js.Model().scheme == "wcsph"
 
 
 def test_unknown_scheme_is_a_config_error():
-    with pytest.raises(js.ConfigError, match=r"Model.scheme: unknown option 'dfsph'; valid options are \['wcsph'.*\]"):
-        js.Model(scheme="dfsph")
+    with pytest.raises(js.ConfigError,
+                       match=r"Model.scheme: unknown option 'iisph'; valid options are \['wcsph', 'dfsph'.*\]"):
+        js.Model(scheme="iisph")
 
 
 def test_a_scheme_without_an_entry_is_a_config_error(monkeypatch):

@@ -26,7 +26,7 @@ from jaxsph.io import remove_stale_temporaries
 from jaxsph.model import Params, State
 from jaxsph.neighbors import NeighborConfig
 from jaxsph.rhs import row_blocks
-from jaxsph.results import Frames, Result, Trajectory, decode_status, dt_words
+from jaxsph.results import Frames, Result, Trajectory, decode_status, dt_words, solver_attrs, solver_summary
 from jaxsph.run import checkpoint as checkpoint_lib
 from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, plan_steps, stack_kept
 from jaxsph.run.program import make_simulation
@@ -213,7 +213,7 @@ def simulate(
             raise
     wall = time.perf_counter() - start
 
-    status = decode_status(carry.status, carry.fail_step, carry.t, carry.fail_particle)
+    status = decode_status(carry.status, carry.fail_step, carry.t, carry.fail_particle, carry.fail_value)
     steps = int(carry.step)
     dt, dt_min, dt_max = (float(a[0]) for a in plan.reported(float(carry.t), steps, float(carry.dt_min),
                                                               float(carry.dt_max)))
@@ -236,6 +236,7 @@ def simulate(
         frames=frames, kind=np.asarray(state.kind), status=status, steps=steps, dt=dt, dt_min=dt_min, dt_max=dt_max,
         wall_time=wall, compile_time=timer.total, compile_count=timer.count, neighbor_regrowths=n_regrow,
         state=carry.state, params=params, scene=scene, retired=retired, zone_mass=zone_mass,
+        solver=solver_summary(sim.scheme, carry.scheme),
     )
     failure = None
     if not status.ok:
@@ -253,6 +254,7 @@ def simulate(
         extra = {} if failure is None else dict(
             message=str(failure), fail_step=status.step, fail_time=status.time, fail_particle=status.particle,
             stable_dt=failure.stable_dt)
+        extra.update(solver_attrs(result.solver))
         writer.writer.close(status=status.code, steps=result.steps, dt=dt, wall_time=wall, **extra)
     if failure is not None and throw:
         raise failure

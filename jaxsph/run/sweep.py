@@ -42,7 +42,7 @@ from jaxsph.errors import ConfigError
 from jaxsph.io import SweepWriter, remove_stale_temporaries
 from jaxsph.model import Params
 from jaxsph.neighbors import NeighborConfig
-from jaxsph.results import Frames, SweepResult, decode_status
+from jaxsph.results import Frames, SweepResult, decode_status, solver_summary
 from jaxsph.run import sweep_checkpoint
 from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, frame_times, plan_steps, stack_kept
 from jaxsph.run.members import Members, local_mesh, to_host
@@ -261,8 +261,9 @@ def sweep(
     def joined(name):
         return np.concatenate([part[name] for part in parts])
 
-    statuses = [Status(code=int(c), step=int(s), time=float(t), particle=int(q)) for c, s, t, q in
-                _zip(joined("status"), joined("fail_step"), joined("fail_time"), joined("fail_particle"))]
+    values = joined("fail_value") if "fail_value" in parts[0] else np.full(len(joined("status")), np.nan)
+    statuses = [Status(code=int(c), step=int(s), time=float(t), particle=int(q), value=float(u)) for c, s, t, q, u in
+                _zip(joined("status"), joined("fail_step"), joined("fail_time"), joined("fail_particle"), values)]
     zones = "zone_mass" in parts[0]
     frames = Frames(t=times if keep_frames else times[-1:], x=joined("x"), v=joined("v"), rho=joined("rho"),
                     p=joined("p"), kind=joined("kind"), m=joined("m") if zones else None)
@@ -271,6 +272,7 @@ def sweep(
         dt=joined("dt"), wall_time=wall, compile_time=timer.total, compile_count=timer.count,
         neighbor_regrowths=regrowths, kind=np.asarray(scene.state.kind), dt_min=joined("dt_min"),
         dt_max=joined("dt_max"), retired=joined("retired"), zone_mass=joined("zone_mass") if zones else None,
+        solver={name[len("solver_"):]: joined(name) for name in parts[0] if name.startswith("solver_")} or None,
     )
 
 
@@ -326,9 +328,10 @@ def _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, 
     kept_all = None if kept_frames[0] is None else np.stack(
         [k.reshape((-1,) + k.shape[2:]) for k in kept_frames], axis=1)
     p = sim.pressure(rho, kept_all, _take(host_batch, rows))[:keep]
-    final = to_host([(c.status, c.fail_step, c.t, c.fail_particle, c.step, c.dt_min, c.dt_max) for c in carries])
-    code, fail_step, t_fail, particle, steps, low, high = (np.concatenate(col)[:keep] for col in _zip(*final))
-    status = [decode_status(*member) for member in _zip(code, fail_step, t_fail, particle)]
+    final = to_host([(c.status, c.fail_step, c.t, c.fail_particle, c.step, c.dt_min, c.dt_max, c.fail_value)
+                     for c in carries])
+    code, fail_step, t_fail, particle, steps, low, high, value = (np.concatenate(col)[:keep] for col in _zip(*final))
+    status = [decode_status(*member) for member in _zip(code, fail_step, t_fail, particle, value)]
     reported_dt, reported_low, reported_high = plan.members(keep).reported(t_fail, steps, low, high)
     part = dict(
         x=stacked("x")[:keep], v=stacked("v")[:keep], rho=rho[:keep], p=p, kind=stacked("kind")[:keep],
@@ -339,9 +342,14 @@ def _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, 
         fail_step=np.asarray([st.step for st in status], np.int64),
         fail_time=np.asarray([st.time for st in status], np.float64),
         fail_particle=np.asarray([st.particle for st in status], np.int64),
+        fail_value=np.asarray([st.value for st in status], np.float64),
         steps=np.asarray(steps, np.int64), dt=np.asarray(reported_dt, np.float64),
         dt_min=np.asarray(reported_low, np.float64), dt_max=np.asarray(reported_high, np.float64),
     )
+    summaries = [solver_summary(sim.scheme, c.scheme) for c in carries]
+    if summaries[0] is not None:  # a scheme's solver counts, per member
+        for name in summaries[0]:
+            part[f"solver_{name}"] = np.concatenate([np.ravel(s[name]) for s in summaries])[:keep]
     if scene.domain.zones:  # open boundaries move masses between slots, and count what crossed
         part["m"] = stacked("m")[:keep]
         part["zone_mass"] = np.stack([np.concatenate(frame)[:keep] for frame in to_host(store.crossed)],

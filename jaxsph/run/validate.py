@@ -51,6 +51,13 @@ _RANGES = {
     "u_in": (-math.inf, True, None),
     "t_ramp": (0.0, True, None),
     "p_out": (-math.inf, True, None),
+    "cfl_velocity": (0.0, False, 1.0),
+    "solver_tolerance": (0.0, False, 1.0),
+    "divergence_tolerance": (0.0, False, 1.0),
+    "min_iterations": (0.0, True, None),
+    "max_iterations": (1.0, True, None),
+    "relaxation": (0.0, False, 1.0),
+    "warm_start": (0.0, True, 1.0),
 }
 
 _MESSAGES = {
@@ -99,6 +106,12 @@ def validate_params(params, model, dim: int) -> None:
         tol = float("nan")
     if not tol > 0:
         raise ConfigError(f"Params.dt_tolerance: must be a scalar > 0 (inf disables the check), got {tolerance!r}")
+    for name in ("min_iterations", "max_iterations"):
+        if not float(getattr(params, name)).is_integer():
+            raise ConfigError(f"Params.{name}: must be a whole number of iterations, got {float(getattr(params, name))}")
+    if float(params.max_iterations) < float(params.min_iterations):
+        raise ConfigError(f"Params.max_iterations: must be >= min_iterations = {float(params.min_iterations):g}, "
+                          f"got {float(params.max_iterations):g}")
     if float(params.rho_min_ratio) >= float(params.rho_max_ratio):
         raise ConfigError(f"Params.rho_min_ratio: must be below rho_max_ratio = {float(params.rho_max_ratio)}, "
                           f"got {float(params.rho_min_ratio)}")

@@ -18,7 +18,7 @@ from jaxsph.errors import ConfigError
 from jaxsph.model import FLUID, WALL, Domain, Model, Params, State
 from jaxsph.scene import Scene
 from jaxsph.scenes._checks import checked
-from jaxsph.scenes._lattice import lattice
+from jaxsph.scenes._lattice import lattice, lattice_mass
 from jaxsph.scenes._tables import read_table, table_path
 from jaxsph.scenes._walls import wall_layers, wall_particles
 
@@ -92,6 +92,43 @@ def _free_surface_model(dim, kernel="cubic_spline"):
     )
 
 
+def _dfsph_model(dim):
+    """The free-surface scenes' DFSPH model: cubic spline (h = 2·dx, 8 neighbours inside h
+    on the lattice in 2D against Wendland C2's 28 at 3·dx: each solver iteration is a pass
+    over the pairs), summation density, Monaghan's artificial viscosity at the scene's c0
+    and no-slip walls; the Tait EOS gives only the initial pressure."""
+    return Model(dim=dim, kernel="cubic_spline", density="summation", eos="tait", viscosity="none",
+                 artificial_viscosity="monaghan", walls="no_slip", gravity=True, scheme="dfsph")
+
+
+def _scheme_model(name, scheme, model, dim, kernel):
+    """The scene's Model: ``model`` if given (its scheme must be ``scheme``, when one is named),
+    else the WCSPH or DFSPH default."""
+    if scheme not in (None, "wcsph", "dfsph"):
+        raise ConfigError(f"{name}: scheme must be 'wcsph' or 'dfsph', got {scheme!r}")
+    if model is not None:
+        if scheme is not None and model.scheme != scheme:
+            raise ConfigError(f"{name}: scheme = {scheme!r} but model.scheme = {model.scheme!r}")
+        return model
+    return _dfsph_model(dim) if scheme == "dfsph" else _free_surface_model(dim, kernel)
+
+
+def _dfsph_params(model, params, height):
+    """DFSPH's step takes the free-fall speed sqrt(2 g H) as its floor of the flow speed
+    (``Params.u_ref``), so that water at rest takes the steps the moving water will."""
+    if model.scheme != "dfsph":
+        return params
+    return params.replace(u_ref=math.sqrt(2.0 * G * height))
+
+
+def _masses(model, dim, dx, h, rho0, m):
+    """DFSPH's masses: the lattice's summation density is ρ0 (`lattice_mass`); WCSPH's stay
+    ρ0 dx^d."""
+    if model.scheme != "dfsph":
+        return m
+    return np.full_like(m, lattice_mass(model.kernel, dim, dx, h, rho0))
+
+
 @checked(counts={"nx": 4}, positive=("height", "width", "rho0", "h_over_dx"), nonnegative=("alpha",))
 def hydrostatic_tank(
     nx: int = 20,
@@ -104,6 +141,7 @@ def hydrostatic_tank(
     model: Model | None = None,
     h_over_dx: float = 2.0,
     dtype=np.float32,
+    scheme: str | None = None,
 ) -> Scene:
     """Water at rest in a tank under gravity; the pressure should stay ρ0 g (H − y).
 
@@ -117,6 +155,9 @@ def hydrostatic_tank(
         physical one, no-slip walls.
       h_over_dx: support radius in units of dx.
       dtype: working dtype.
+      scheme: ``"dfsph"`` for the incompressible scheme's model (cubic spline, summation
+        density, the same artificial viscosity, no-slip walls; masses from `lattice_mass`);
+        ``"wcsph"`` or None for the default.
 
     Returns:
       A `Scene`; ``meta["exact_pressure"](y)`` = ρ0 g (H − y), ``meta["height"]``.
@@ -125,17 +166,18 @@ def hydrostatic_tank(
         raise ConfigError(f"hydrostatic_tank: nx must be an integer >= 4, got {nx!r}")
     if dim not in (2, 3):
         raise ConfigError(f"hydrostatic_tank: dim must be 2 or 3, got {dim!r}")
-    model = model or _free_surface_model(dim)
+    model = _scheme_model("hydrostatic_tank", scheme, model, dim, "cubic_spline")
     _check_model("hydrostatic_tank", model, dim)
     dx = height / nx
     h = h_over_dx * dx
     c0 = 10.0 * math.sqrt(2.0 * G * height)
-    params = _free_surface_params(model, dim, h, c0, rho0, alpha, 0.0)
+    params = _dfsph_params(model, _free_surface_params(model, dim, h, c0, rho0, alpha, 0.0), height)
     fluid_upper = np.full(dim, width)
     fluid_upper[-1] = height
     box_upper = fluid_upper.copy()
     box_upper[-1] = 1.5 * height
     x, kind, rho, m, layers = _tank(dim, dx, fluid_upper, box_upper, h, model, params)
+    m = _masses(model, dim, dx, h, rho0, m)
     state = State(
         x=x.astype(dtype), v=np.zeros_like(x, dtype=dtype), rho=rho.astype(dtype), m=m.astype(dtype), kind=kind,
     )
@@ -159,10 +201,11 @@ def dam_break(
     tank_depth: float | None = None,
     tank_height: float | None = None,
     rho0: float = 1000.0,
-    alpha: float = 0.05,
+    alpha: float | None = None,
     model: Model | None = None,
     h_over_dx: float | None = None,
     dtype=np.float32,
+    scheme: str | None = None,
 ) -> Scene:
     """Collapse of a water column on a dry bed (Martin & Moyce 1952).
 
@@ -182,7 +225,9 @@ def dam_break(
       tank_length: tank length (default 4a); tank_depth: 3D tank depth (default a/2);
         tank_height: height of the walls (default twice the column; a wide column's runup
         on the far wall needs more). The top is open.
-      rho0: density (kg/m³); alpha: Monaghan artificial viscosity α.
+      rho0: density (kg/m³); alpha: Monaghan artificial viscosity α (default 0.05; with
+        ``scheme="dfsph"`` 0.05·3dx/h, 0.075 at its h = 2·dx: the viscosity α c0 h/8 of
+        the WCSPH default, Wendland C2 at h = 3·dx).
       model: the `Model`; default Wendland C2 (cubic spline in 3D), continuity density with
         δ-SPH diffusion (δ = 0.1), Tait (γ = 7, c0 = 10 sqrt(2 g H), about 10× the fastest
         front), Monaghan artificial viscosity (α = 0.05) and no physical viscosity (set
@@ -191,6 +236,9 @@ def dam_break(
       h_over_dx: support radius in units of dx (default 3 for Wendland C2, 2 otherwise: in
         3D, Wendland C2 at h = 3·dx needs about 390 neighbour slots per particle against 115).
       dtype: working dtype.
+      scheme: ``"dfsph"`` for the incompressible scheme's model (cubic spline at h = 2·dx,
+        summation density, the same artificial viscosity, no-slip walls; masses from
+        `lattice_mass`); ``"wcsph"`` or None for the default.
 
     Returns:
       A `Scene`; ``meta`` has ``a``, ``time_scale`` sqrt(a/(2g)) (t = T·time_scale),
@@ -213,13 +261,15 @@ def dam_break(
     top = 2.0 * column_height if tank_height is None else float(tank_height)
     if top < column_height:
         raise ConfigError(f"dam_break: tank_height must be >= column_height, got {tank_height!r}")
-    model = model or _free_surface_model(dim, "wendland_c2" if dim == 2 else "cubic_spline")
+    model = _scheme_model("dam_break", scheme, model, dim, "wendland_c2" if dim == 2 else "cubic_spline")
     _check_model("dam_break", model, dim)
     if h_over_dx is None:
         h_over_dx = 3.0 if model.kernel == "wendland_c2" else 2.0
     h = h_over_dx * dx
     c0 = 10.0 * math.sqrt(2.0 * G * column_height)
-    params = _free_surface_params(model, dim, h, c0, rho0, alpha, 0.0)
+    if alpha is None:
+        alpha = 0.05 * (3.0 * dx / h if model.scheme == "dfsph" else 1.0)
+    params = _dfsph_params(model, _free_surface_params(model, dim, h, c0, rho0, alpha, 0.0), column_height)
     if dim == 2:
         fluid_upper = np.array([a, column_height])
         box_upper = np.array([length, top])
@@ -227,6 +277,7 @@ def dam_break(
         fluid_upper = np.array([a, depth, column_height])
         box_upper = np.array([length, depth, top])
     x, kind, rho, m, layers = _tank(dim, dx, fluid_upper, box_upper, h, model, params)
+    m = _masses(model, dim, dx, h, rho0, m)
     state = State(
         x=x.astype(dtype), v=np.zeros_like(x, dtype=dtype), rho=rho.astype(dtype), m=m.astype(dtype), kind=kind,
     )

@@ -13,10 +13,16 @@ with a state of their own). It owns
 - the pressure it reports for a frame: ``frame(own)`` is what a frame keeps of its carry
   state beyond the `State` (None for a scheme whose pressure follows from ρ; arrays that
   keep ``own``'s leading axes, since a sweep's carry has a member axis), and
-  ``pressure(model, rho, kept, params)`` the frame pressure from it, per frame ``[n]``.
+  ``pressure(model, rho, kept, params)`` the frame pressure from it, per frame ``[n]``;
+- optionally a check of its own, ``check(own, params) -> (bits, particle, value)``: status
+  bits (`status.StatusFlag`) of the step just taken, the particle to blame and the value
+  the check measured (kept in `integrators.Carry.fail_value` at the first failure);
+- optionally ``summary(own) -> dict`` of host numbers for `Result.solver` (a solver's
+  iteration counts).
 The run layer asks the scheme and knows no equation of state. ``Model.scheme`` names the
 scheme: ``"wcsph"`` resolves with ``Model.integrator`` to ``"wcsph_leapfrog"`` or
-``"wcsph_symplectic_euler"`` (`jaxsph.schemes.wcsph`); `register` adds a scheme of one's
+``"wcsph_symplectic_euler"`` (`jaxsph.schemes.wcsph`), ``"dfsph"`` is the incompressible
+divergence-free SPH (`jaxsph.schemes.dfsph`); `register` adds a scheme of one's
 own under a name of its own. `resolve` is called by `make_simulation` and the step.
 """
 
@@ -41,14 +47,17 @@ class Scheme:
     limit: Callable
     frame: Callable
     pressure: Callable
+    check: Callable | None = None
+    summary: Callable | None = None
 
 
 def _registry() -> dict:
-    from jaxsph.schemes import wcsph
+    from jaxsph.schemes import dfsph, wcsph
 
     return {
         "wcsph_leapfrog": wcsph.LEAPFROG,
         "wcsph_symplectic_euler": wcsph.SYMPLECTIC_EULER,
+        "dfsph": dfsph.DFSPH,
     }
 
 
