@@ -542,8 +542,8 @@ def table(data) -> str:
                          f"{ref['front']:.2f} a |")
         incompressible = ["| dx | code, method | particles (fluid + walls) | steps (mean dt) | wall time "
                           "| simulated s per wall s | solver iterations per step (density, divergence) "
-                          "| mean compression at t = 1 s | front at t = 1 s |",
-                          "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+                          "| mean compression at t = 1 s | every fluid particle in the tank | front at t = 1 s |",
+                          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for entry in data["splishsplash"].get("dfsph", []):
             n = entry["n"]
             for key in ("jaxsph", "jaxsph_wcsph"):
@@ -558,15 +558,16 @@ def table(data) -> str:
                 incompressible.append(
                     f"| a/{n} | jaxsph {method} | {r['fluid']:,} + {r['particles'] - r['fluid']:,} | {r['steps']:,} "
                     f"({r['t_end_s'] / r['steps']:.2g} s) | {r['wall_time_s']:.1f} s ({runs}; {r['compile_time_s']:.1f} s "
-                    f"compiling) | {r['simulated_s_per_wall_s']:.3f} ({r['simulated_s_per_wall_s_after_compile']:.3f} "
-                    f"after compiling) | {counts} | {100 * r['mean_compression']:.3f} % | {r['front']:.3f} a |")
+                    f"compiling) | {r['simulated_s_per_wall_s']:.3g} ({r['simulated_s_per_wall_s_after_compile']:.3g} "
+                    f"after compiling) | {counts} | {100 * r['mean_compression']:.3f} % | "
+                    f"{'yes' if r['inside'] else 'no'} | {r['front']:.3f} a |")
             r = entry["splishsplash"]
             runs = ", ".join(f"{w:.1f}" for w in r["steps_wall_s_runs"])
             incompressible.append(
                 f"| a/{n} | SPlisHSPlasH DFSPH | {r['fluid']:,} + {r['boundary']:,} | {r['steps']:,} "
                 f"({r['t_end_s'] / r['steps']:.2g} s) | {r['steps_wall_s']:.1f} s ({runs}; steps only) | "
-                f"{r['simulated_s_per_wall_s']:.3f} | – | {100 * r.get('mean_compression', float('nan')):.3f} % | "
-                f"{r['front']:.3f} a |")
+                f"{r['simulated_s_per_wall_s']:.3g} | – | {100 * r.get('mean_compression', float('nan')):.3f} % | "
+                f"{'yes' if r['inside'] else 'no'} | {r['front']:.3f} a |")
         dfsph = ("" if len(incompressible) == 2 else
                  "\n\nThe incompressible schemes, same run: jaxsph's DFSPH (`dam_break(scheme=\"dfsph\")`, three "
                  "fresh processes each, median) and SPlisHSPlasH's DFSPH (its defaults: 0.01 % density error, "
@@ -638,7 +639,7 @@ def main(argv=None):
     parser.add_argument("--dam-break-3d-dfsph", type=int, metavar="N", help=argparse.SUPPRESS)
     parser.add_argument("--splash-python", metavar="PYTHON",
                         help="an interpreter with pysplishsplash: `--only splishsplash` runs SPlisHSPlasH's WCSPH "
-                             "on the dam break at a/33 to t = 1 s beside jaxsph's")
+                             "and DFSPH on the dam break to t = 1 s beside jaxsph's WCSPH and DFSPH")
     args = parser.parse_args(argv)
     if args.table:
         with open(args.out) as f:

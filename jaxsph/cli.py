@@ -245,8 +245,12 @@ def _run(args):
         per = " per metre" if scene.model.dim == 2 else ""
         through = "; mass through the zones' faces " + ", ".join(
             f"{zone.kind} {mass:.4g} kg{per}" for zone, mass in zip(scene.domain.zones, res.zone_mass[-1]))
+    solver = ""
+    if res.solver:
+        solver = (f"; {res.solver['density_iterations_mean']:.1f} density-solve iterations a step (at most "
+                  f"{res.solver['density_iterations_max']})")
     print(f"{args.scene}: {res.status.message}; {steps} to t = {t_last:.4g} s, "
-          f"{scene.state.n} particles{left}{through}, {wall:.1f} s wall ({res.compile_time:.1f} s compiling); "
+          f"{scene.state.n} particles{left}{through}{solver}, {wall:.1f} s wall ({res.compile_time:.1f} s compiling); "
           f"files in {out}")
     return 0 if res.status.ok else 1
 

@@ -73,7 +73,7 @@ def blank_carry(model, state, nbrs, zones: int = 0) -> Carry:
         step=full((), of=np.int32), status=full((), of=np.int32),
         fail_step=full((), -1, np.int32), fail_particle=full((), -1, np.int32),
         limit=full((), np.inf), dt_min=full((), np.inf), dt_max=full(()), retired=full((), of=np.int32),
-        crossed=full((zones,)), fail_value=full((), np.nan),
+        crossed=full((zones,)), fail_value=full((), -np.inf),
     )
 
 
@@ -126,7 +126,7 @@ def retire(sp, state, params, retired):
 
 def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry):
     """Status bits of a new state, the first particle to blame (-1 if none), the state's
-    stability limit and the value the scheme's own check measured (nan without one); ``escaped`` ``[n]`` marks the particles whose retirement passed
+    stability limit and the value the scheme's own check measured (−inf without one); ``escaped`` ``[n]`` marks the particles whose retirement passed
     ``Params.max_retired`` (`StatusFlag.ESCAPE`); ``dry``: an inflow found no free slot
     (`StatusFlag.POOL`; False without zones)."""
     fluid = state.kind == FLUID
@@ -160,7 +160,7 @@ def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry):
         bits = bits | jnp.where(dry, int(StatusFlag.POOL), 0)
     bits = bits.astype(jnp.int32)
     particle = jnp.where(first < n, first, -1).astype(jnp.int32)
-    value = jnp.full((), jnp.nan, state.x.dtype)
+    value = jnp.full((), -jnp.inf, state.x.dtype)  # none (−inf, not nan: equal to itself across processes)
     if scheme.check is not None:
         own_bits, own_particle, own_value = scheme.check(own, params)
         particle = jnp.where((particle < 0) & (own_bits != 0), own_particle, particle).astype(jnp.int32)

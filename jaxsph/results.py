@@ -169,8 +169,9 @@ def solver_attrs(solver: dict | None) -> dict:
 
 def decode_status(code, fail_step, t, fail_particle, fail_value=float("nan")) -> Status:
     """The `Status` of a carry's sticky bits, first failing step, clock, particle and the
-    value a scheme's check measured (host values); the time is the clock of the frozen
-    state, nan when nothing failed."""
+    value a scheme's check measured (host values; −inf for none); the time is the clock of
+    the frozen state, nan when nothing failed, and the value nan where none was measured."""
     failed = int(code) & FAILURE_MASK
     return Status(code=failed, step=int(fail_step), time=float(t) if failed else float("nan"),
-                  particle=int(fail_particle), value=float(fail_value) if failed else float("nan"))
+                  particle=int(fail_particle),
+                  value=float(fail_value) if failed and math.isfinite(float(fail_value)) else float("nan"))

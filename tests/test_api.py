@@ -35,3 +35,16 @@ def test_scenes_of_the_design_brief_exist():
     for name in ("taylor_green", "poiseuille", "couette", "hydrostatic_tank", "lid_driven_cavity", "dam_break",
                  "droplet", "square_droplet", "open_channel", "cylinder_channel"):
         assert callable(getattr(js.scenes, name))
+
+
+def test_the_incompressible_schemes_names():
+    import inspect
+
+    assert "scheme" in inspect.signature(js.scenes.dam_break).parameters
+    assert "scheme" in inspect.signature(js.scenes.hydrostatic_tank).parameters
+    assert js.Model(density="summation", scheme="dfsph", solver_iterations=3).solver_iterations == 3
+    for leaf in ("cfl_velocity", "solver_tolerance", "divergence_tolerance", "min_iterations", "max_iterations",
+                 "relaxation", "warm_start"):
+        assert hasattr(js.Params(), leaf)
+    assert int(js.StatusFlag.SOLVER) == 128
+    assert "dfsph" in js.schemes.SCHEMES

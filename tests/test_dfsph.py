@@ -65,6 +65,19 @@ def test_models_dfsph_does_not_run_are_config_errors():
         js.scenes.hydrostatic_tank(nx=4, scheme="dfsph", model=js.scenes.hydrostatic_tank(nx=4).model)
 
 
+def test_the_command_line_runs_the_dfsph_dam_break(tmp_path, capsys):
+    from jaxsph.cli import main
+
+    folder = tmp_path / "dam"
+    code = main(["run", "dam_break", "--set", "model.scheme=dfsph", "--set", "dx=0.125", "--t-end", "0.05",
+                 "--frames", "2", "--out", str(folder), "--quiet"])
+    assert code == 0
+    summary = capsys.readouterr().out
+    assert "dam_break: ok" in summary and "density-solve iterations a step (at most" in summary
+    back = js.io.load_result(folder / "trajectory.h5")
+    assert back.solver["steps"] == back.steps and back.solver["density_iterations_max"] >= 2
+
+
 def test_the_command_line_makes_the_scenes_dfsph_model():
     from jaxsph.cli import _build_scene
 
