@@ -1,7 +1,8 @@
 """Files: HDF5 trajectories and sweep files, ParaView VTU series, CSV tables (`simulate`'s
 and `sweep`'s checkpoints are `jaxsph.run.checkpoint` and `jaxsph.run.sweep_checkpoint`).
 
-Every file is written through `jaxsph.files.atomic_path` (re-exported here), so a crash never
+The VTU series is `jaxsph.vtu` (re-exported here). Every file is written through
+`jaxsph.files.atomic_path` (re-exported here), so a crash never
 leaves a truncated file. HDF5 uses h5py and VTU uses meshio (the ``io`` extra:
 ``pip install -e ".[io]"``). A sweep's file (`SweepWriter`) holds the same datasets with a
 leading member axis, and per member its status, steps and time steps.
@@ -30,6 +31,7 @@ from jaxsph.files import _temporary_file, atomic_path, check_writable, remove_st
 from jaxsph.model import Model, Params, State
 from jaxsph.results import Frames, Result, SweepResult, solver_attrs
 from jaxsph.status import Status
+from jaxsph.vtu import read_vtu, write_vtu_series  # noqa: F401 (re-exported)
 
 __all__ = [
     "SweepWriter",
@@ -365,48 +367,3 @@ def load_sweep(path) -> SweepResult:
         neighbor_regrowths=int(attrs.get("neighbor_regrowths", 0)), kind=kind, dt_min=members["dt_min"],
         dt_max=members["dt_max"], retired=members["retired"], zone_mass=zone_mass, solver=solver,
     )
-
-
-def _meshio():
-    try:
-        import meshio
-    except ImportError as err:  # pragma: no cover - depends on the installation
-        raise ImportError('VTU files need meshio: pip install -e ".[io]"') from err
-    return meshio
-
-
-def write_vtu_series(folder, result, prefix: str = "frame"):
-    """One VTU file per frame (particles as vertices, with v, speed, rho, p, kind) and a
-    ``<prefix>.pvd`` series that ParaView opens with the frame times. Returns the .pvd path."""
-    meshio = _meshio()
-    os.makedirs(folder, exist_ok=True)
-    f = result.frames
-    entries = []
-    for k in range(len(f.t)):
-        x = np.asarray(f.x[k], float)
-        if x.shape[1] < 3:
-            x = np.concatenate([x, np.zeros((len(x), 3 - x.shape[1]))], axis=1)
-        v = np.asarray(f.v[k], float)
-        v3 = np.concatenate([v, np.zeros((len(v), 3 - v.shape[1]))], axis=1) if v.shape[1] < 3 else v
-        mesh = meshio.Mesh(
-            points=x, cells=[("vertex", np.arange(len(x)).reshape(-1, 1))],
-            point_data={"velocity": v3, "speed": np.linalg.norm(v, axis=1), "density": np.asarray(f.rho[k], float),
-                        "pressure": np.asarray(f.p[k], float),
-                        "kind": np.asarray(result.kind if f.kind is None else f.kind[k], np.int32)},
-        )
-        name = f"{prefix}_{k:05d}.vtu"
-        with atomic_path(os.path.join(folder, name)) as tmp:
-            meshio.write(tmp, mesh, file_format="vtu")
-        entries.append(f'    <DataSet timestep="{float(f.t[k])!r}" part="0" file="{name}"/>')
-    pvd = os.path.join(folder, f"{prefix}.pvd")
-    with atomic_path(pvd) as tmp:
-        with open(tmp, "w") as out:
-            out.write('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n  <Collection>\n')
-            out.write("\n".join(entries) + "\n  </Collection>\n</VTKFile>\n")
-    return pvd
-
-
-def read_vtu(path):
-    """Points ``[n, 3]`` and point data (dict) of one VTU file."""
-    mesh = _meshio().read(os.fspath(path))
-    return mesh.points, dict(mesh.point_data)
