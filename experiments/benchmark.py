@@ -789,11 +789,7 @@ def main(argv=None):
         # The Koshizuka & Oka dam break at a/33 to t = 1 s, through the far-wall impact: jaxsph's
         # defaults in three fresh processes, then SPlisHSPlasH's WCSPH with jaxsph's Tait
         # stiffness (the same sound speed) three times at each time step.
-        ours = [fresh("--dam-break-2d", "33", "default", "default", "--t-end-s", "1.0") for _ in range(3)]
-        mine = sorted(ours, key=lambda r: r["wall_time_s"])[1]
-        mine.update(wall_time_s_runs=sorted(r["wall_time_s"] for r in ours),
-                    simulated_s_per_wall_s=mine["t_end_s"] / mine["wall_time_s"],
-                    simulated_s_per_wall_s_after_compile=mine["t_end_s"] / mine["run_time_s"])
+        mine = _median_run([fresh("--dam-break-2d", "33", "default", "default", "--t-end-s", "1.0") for _ in range(3)])
         print(f"jaxsph dam break a/33 to t = 1 s: median {mine['wall_time_s']:.1f} s ({mine['compile_time_s']:.1f} s "
               f"compiling), {mine['steps']} steps, {mine['simulated_s_per_wall_s']:.3f} simulated s per wall s "
               f"({mine['simulated_s_per_wall_s_after_compile']:.3f} after compiling)", flush=True)

@@ -46,6 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph import eos as eos_lib
+from jaxsph.density import density_summation
 from jaxsph.kernels import get_kernel
 from jaxsph.kinds import FLUID, WALL
 from jaxsph.neighbors import gather, gather_vector, pair_geometry
@@ -248,9 +249,7 @@ def _make_advance(model, sp, rows, update):
         safe = jnp.where(go, dt, 1.0)
         pairs = pair_geometry(sp, s.x, nbrs.idx, h)
         f_ab = jnp.where(pairs.mask, kernel.dw_dr_over_r(pairs.r, h), 0.0)
-        w_ab = jnp.where(pairs.mask, kernel.w(pairs.r, h), 0.0)
-        rho = s.m * kernel.w(jnp.zeros_like(s.m), h) + jnp.sum(w_ab * gather(s.m, pairs.idx), axis=1)
-        rho = jnp.where(fluid, rho, s.rho)
+        rho = jnp.where(fluid, density_summation(pairs, s.m, kernel, h), s.rho)
         # As SPlisHSPlasH: no divergence solve for a particle with few neighbours (a splash).
         crowded = jnp.sum(pairs.mask, axis=1) >= (7 if model.dim == 2 else 20)
         # The first carry (dt = 0) keeps the scene's initial pressure as the warm start.
