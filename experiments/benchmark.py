@@ -222,8 +222,9 @@ def checkpoint_memory(n_steps=1000, save_every=50, nx=16):
 
 def dfsph_gradient_memory(n_steps=1000, save_every=50, n_per_a=8, iterations=10):
     """XLA's temporary-buffer size for jax.grad (w.r.t. α) of an n-step DFSPH rollout of the dam
-    break with ``iterations`` per solve (`Model.solver_iterations`), with and without per-block
-    jax.checkpoint (from the compiled program's memory analysis)."""
+    break with ``iterations`` per solve (`Model.solver_iterations`; 0: the while-loop solves,
+    differentiated implicitly), with and without per-block jax.checkpoint (from the compiled
+    program's memory analysis)."""
     scene = js.scenes.dam_break(dx=1.0 / n_per_a, scheme="dfsph", dtype=np.float32)
     scene = scene.replace(model=scene.model.replace(solver_iterations=iterations),
                           params=scene.params.replace(dt=1e-3))
@@ -583,7 +584,7 @@ def table(data) -> str:
     own = ""
     if "dfsph" in data:
         d = data["dfsph"]
-        r2, r3, mem = d["dam_break_2d"], d["dam_break_3d"], d["gradient_memory"]
+        r2, r3 = d["dam_break_2d"], d["dam_break_3d"]
         runs = ", ".join(f"{w:.1f}" for w in r2["wall_time_s_runs"])
         own = ("\n\nDFSPH's own cases (`--only dfsph`):\n\n| case | particles | steps | wall time | solver iterations "
                "per step (density, divergence) | M particle-steps/s | peak memory |\n| --- | --- | --- | --- | --- | --- | --- |\n"
@@ -594,11 +595,17 @@ def table(data) -> str:
                f"| dam break 3D, dx = a/{round(1 / r3['dx_over_a'])}, to t = {r3['t_end_s']:g} s | {r3['particles']:,} | "
                f"{r3['steps']:,} | {r3['wall_time_s']:.1f} s ({r3['compile_time_s']:.1f} s compiling) | "
                f"{r3['solver']['density_iterations_mean']:.1f}, {r3['solver']['divergence_iterations_mean']:.1f} | "
-               f"{r3['particle_steps_per_s'] / 1e6:.3f} | {_memory(r3)} |\n\n"
-               f"The gradient of a {mem['steps']:,}-step DFSPH rollout (dam break, {mem['particles']:,} particles, "
-               f"{mem['solver_iterations']} iterations per solve) needs {mem['temp_bytes']['checkpoint'] / 2**20:.1f} MiB "
-               f"of temporary memory with per-block checkpointing (a block of {mem['save_every']} steps) and "
-               f"{mem['temp_bytes']['no_checkpoint'] / 2**20:.1f} MiB without.")
+               f"{r3['particle_steps_per_s'] / 1e6:.3f} | {_memory(r3)} |")
+    if "dfsph_gradient_memory" in data:
+        d = data["dfsph_gradient_memory"]
+        imp, unr = d["implicit"], d["unrolled"]
+        own += (f"\n\nThe gradient of a {imp['steps']:,}-step DFSPH rollout (`--only memory`: dam break, "
+                f"{imp['particles']:,} particles, a block of {imp['save_every']} steps per checkpoint) needs "
+                f"{imp['temp_bytes']['checkpoint'] / 2**20:.1f} MiB of temporary memory with the while-loop solves "
+                f"differentiated implicitly ({imp['temp_bytes']['no_checkpoint'] / 2**20:.1f} MiB without "
+                f"checkpointing) and {unr['temp_bytes']['checkpoint'] / 2**20:.1f} MiB with "
+                f"{unr['solver_iterations']} iterations per solve unrolled "
+                f"({unr['temp_bytes']['no_checkpoint'] / 2**20:.1f} MiB).")
     machine = f"{info['cpus']} CPU cores ({info['machine']}, JAX {info['jax']}, backend {info['backend']})"
     return (f"On {machine}; each table is one run of its part of `python experiments/benchmark.py` "
             "(stored in `experiments/results/benchmark.json`). 2D Taylor–Green (`--only taylor_green`): warm "
@@ -738,6 +745,13 @@ def main(argv=None):
               f"{memory['temp_bytes']['checkpoint'] / 2**20:.1f} MiB with per-block checkpointing, "
               f"{memory['temp_bytes']['no_checkpoint'] / 2**20:.1f} MiB without", flush=True)
         store("rollout_gradient_memory", memory)
+        # DFSPH's reverse pass: the while-loop solves differentiated implicitly, and a fixed count unrolled.
+        dfsph = dict(implicit=dfsph_gradient_memory(iterations=0), unrolled=dfsph_gradient_memory(iterations=10))
+        for name, r in dfsph.items():
+            print(f"grad of a {r['steps']:,}-step DFSPH rollout, {name}: temporary memory "
+                  f"{r['temp_bytes']['checkpoint'] / 2**20:.1f} MiB with per-block checkpointing, "
+                  f"{r['temp_bytes']['no_checkpoint'] / 2**20:.1f} MiB without", flush=True)
+        store("dfsph_gradient_memory", dfsph)
     if "dam_break" in parts:
         # The defaults, and twice the acoustic Courant number (stable through
         # the far-wall impact, same front at a/25 and a/50: see README). Each setting runs three
@@ -852,10 +866,6 @@ def main(argv=None):
         r = row["dam_break_3d"]
         print(f"DFSPH dam break 3D a/{round(1 / r['dx_over_a'])}: {r['particles']} particles, "
               f"{r['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, peak memory {_memory(r)}", flush=True)
-        row["gradient_memory"] = dfsph_gradient_memory()
-        r = row["gradient_memory"]["temp_bytes"]
-        print(f"grad of a 1,000-step DFSPH rollout: temporary memory {r['checkpoint'] / 2**20:.1f} MiB with "
-              f"per-block checkpointing, {r['no_checkpoint'] / 2**20:.1f} MiB without", flush=True)
         store("dfsph", row)
     print(f"wrote {args.out}")
 

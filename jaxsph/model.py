@@ -142,10 +142,11 @@ class Model:
         ``eos`` are not used by its step (the EOS gives the scene's initial pressure).
       solver_iterations: DFSPH's iterations per solve: 0 (the default) iterates until the
         tolerance (``Params.solver_tolerance``, ``divergence_tolerance``) within
-        ``Params.min_iterations`` .. ``max_iterations``, under `lax.while_loop`, which
-        reverse-mode differentiation cannot go through; K > 0 runs exactly K iterations (a
-        fixed loop: `rollout` under `jax.grad`), and a density solve still above its
-        tolerance after them sets `StatusFlag.SOLVER`.
+        ``Params.min_iterations`` .. ``max_iterations``, under `lax.while_loop`, and
+        differentiates implicitly (the converged solve on the particles under pressure,
+        `jaxsph.schemes.dfsph`); K > 0 runs exactly K iterations (a fixed loop, which
+        `jax.grad` differentiates iteration by iteration), and a density solve still above
+        its tolerance after them sets `StatusFlag.SOLVER`.
     """
 
     dim: int = 2

@@ -268,3 +268,58 @@ def test_solver_iterations_is_checked():
         js.Model(density="summation", scheme="dfsph", solver_iterations=-1)
     with pytest.raises(js.ConfigError, match="Model.solver_iterations: a fixed iteration count is for scheme 'dfsph'"):
         js.Model(solver_iterations=5)
+
+
+# ----------------------------------------------------------------------------- implicit gradients
+
+
+@pytest.fixture(scope="module")
+def tight_tank():
+    """The DFSPH tank at H/8 in float64 with its solves iterated to the rounding level: one step
+    from the lattice leaves every particle the density solve puts under pressure on ρ0 (the
+    divergence solve takes none), so the forward is the solution the implicit derivative
+    differentiates."""
+    scene = js.scenes.hydrostatic_tank(nx=8, scheme="dfsph", dtype=np.float64)
+    params = scene.params.replace(dt=2e-3, solver_tolerance=1e-13, divergence_tolerance=1e-12, max_iterations=5000)
+    return scene.replace(params=params)
+
+
+def _shifted_mean(scene, n_steps):
+    fluid = np.asarray(scene.state.kind) == js.FLUID
+    direction = np.where(fluid[:, None], np.random.default_rng(1).normal(size=scene.state.x.shape), 0.0) * 1e-3
+
+    def loss(shift):
+        state = scene.state.replace(x=jnp.asarray(scene.state.x) + shift * direction)
+        x = js.rollout(scene, n_steps=n_steps, save_every=n_steps, state=state, validate=False).x[-1]
+        return jnp.sum(jnp.where(fluid[:, None], x, 0.0) * jnp.array([1.0, 0.3])) / np.sum(fluid)
+
+    return loss
+
+
+def test_implicit_gradient_equals_central_differences_and_the_unrolled_one(tight_tank):
+    """`jax.grad` through the while-loop solves (implicit differentiation on the particles under
+    pressure, `lax.custom_linear_solve`) against central differences of the same forward and
+    against the unrolled gradient of 300 fixed iterations."""
+    loss = _shifted_mean(tight_tank, 1)
+    implicit = float(jax.grad(loss)(jnp.float64(0.0)))
+    fd = float((loss(1e-5) - loss(-1e-5)) / 2e-5)
+    unrolled_scene = tight_tank.replace(model=tight_tank.model.replace(solver_iterations=300))
+    unrolled = float(jax.grad(_shifted_mean(unrolled_scene, 1))(jnp.float64(0.0)))
+    print(f"implicit {implicit:.10e}, unrolled {unrolled:.10e}, central differences {fd:.10e}")
+    assert abs(fd) > 1e-6
+    assert implicit == pytest.approx(fd, rel=1e-6)
+    assert implicit == pytest.approx(unrolled, rel=1e-6)
+
+
+def test_implicit_reverse_mode_is_the_transpose_of_its_tangents(small_dam64):
+    """Over 10 steps of the moving dam break, where the solves leave particles under pressure
+    below ρ0: the reverse pass (the adjoint solves of `custom_linear_solve`'s transpose) gives
+    the same directional derivative as the forward-mode tangent."""
+    moved = js.simulate(small_dam64, t_end=0.1, n_frames=2).state
+    scene = small_dam64.replace(state=moved, params=small_dam64.params.replace(dt=2e-3))
+    loss = _shifted_mean(scene, 10)
+    reverse = float(jax.grad(loss)(jnp.float64(0.0)))
+    forward = float(jax.jvp(loss, (jnp.float64(0.0),), (jnp.float64(1.0),))[1])
+    print(f"reverse {reverse:.12e}, forward {forward:.12e}")
+    assert abs(forward) > 1e-8
+    assert reverse == pytest.approx(forward, rel=1e-9)

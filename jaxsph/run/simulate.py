@@ -283,11 +283,12 @@ def rollout(
     times the occupancy found there, since no reallocation is possible inside a trace; an
     overflow sets `StatusFlag.NEIGHBOR_OVERFLOW` in the returned status and freezes the state.
 
-    With ``Model(scheme="dfsph")`` the solves iterate under `lax.while_loop`, which reverse-mode
-    differentiation cannot go through: set ``Model.solver_iterations`` to a fixed count (the
-    gradient is then that of K Jacobi iterations per solve; the solves' masks make the step
-    piecewise smooth in the state, so compare it with differences smaller than the distance to
-    the nearest switch).
+    With ``Model(scheme="dfsph")`` the solves iterate under `lax.while_loop` and differentiate
+    implicitly: the derivative of each converged solve on the particles it leaves under
+    pressure, with no iteration stored for the reverse pass (`jaxsph.schemes.dfsph`). With
+    ``Model.solver_iterations`` = K the gradient is that of K Jacobi iterations per solve,
+    unrolled. The solves' masks make the step piecewise smooth in the state, so compare either
+    with differences smaller than the distance to the nearest switch.
 
     Memory: with ``checkpoint=True`` each block of ``save_every`` steps is wrapped in
     `jax.checkpoint`, so the backward pass stores one state per frame and recomputes the steps

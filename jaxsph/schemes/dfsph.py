@@ -22,12 +22,26 @@ rest density (at a free surface) takes no pressure. The iterations run under
 `lax.while_loop` until the mean residual over the fluid is below the tolerance
 (``Params.solver_tolerance`` of ρ0, ``Params.divergence_tolerance`` of ρ0/dt) and at least
 ``Params.min_iterations`` were done, at most ``Params.max_iterations``; with
-``Model.solver_iterations`` = K > 0 exactly K iterations (a fixed loop, for `jax.grad`). Each solve starts
+``Model.solver_iterations`` = K > 0 exactly K iterations (a fixed loop, which `jax.grad`
+differentiates iteration by iteration). Each solve starts
 from ``Params.warm_start`` times the last step's pressure on the particles whose predicted
 residual is positive (SPlisHSPlasH's warm start; the density solve's first step starts from
 the scene's initial pressure, which lives in ρ through the Model's EOS). A step whose
 density solve stops at the bound with the error above its tolerance sets
 `StatusFlag.SOLVER`.
+
+Differentiation of the while-loop form is implicit (`_converged`, a `jax.custom_jvp`): the
+forward pass runs the iterations as above, and the tangent is that of the converged solve on
+the particles it leaves under pressure (k > 0), whose residual holds its value — the linear
+system ∂r/∂k dk = −∂r/∂θ dθ on that set, solved by BiCGSTAB with the solve's diagonal as its
+preconditioner under `lax.custom_linear_solve`, whose transpose gives reverse mode the adjoint
+solve; the particles without pressure keep k = 0. Nothing of the iterations is stored for the
+reverse pass. Where every particle under pressure ends on the constraint (r = 0) this is the
+derivative of the forward pass; the clamped iteration can also leave a particle under pressure
+below ρ0 (pushed there by its neighbours' increments), whose k then depends on the path the
+iterations took, which no implicit derivative sees: on such steps the unrolled gradient
+(``Model.solver_iterations``) is the derivative of the forward pass, and the implicit one that
+of the solve's solution set.
 
 dt ≤ ``Params.cfl_velocity``·h / max(|v|max, ``Params.u_ref``, sqrt(|g| h)) (u_ref: the
 largest speed the flow is expected to reach, which keeps a flow at rest from taking steps
@@ -40,6 +54,7 @@ Model's terms; the frame pressure is the density solve's p = k ρ².
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -173,23 +188,31 @@ def _summary(own) -> dict:
     }
 
 
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
 class _Operator:
     """The pair data of one step that both solves share: m_j ∇W_ij per slot, G_i, G'_i, 1/D_i."""
 
-    def __init__(self, idx, grad_w, mask, m, kind):
+    idx: jax.Array
+    fluid: jax.Array
+    mg: object  # PairVec
+    g: jax.Array
+    g_own: jax.Array
+    inv_d: jax.Array
+
+    @classmethod
+    def build(cls, idx, grad_w, mask, m, kind) -> _Operator:
         m_b = gather(m, idx)
-        self.idx = idx
-        self.fluid = kind == FLUID
-        self.mg = grad_w * m_b  # masked already: ∇W is 0 off the pairs inside h
-        self.g = self.mg.sum()
-        fluid_b = gather(self.fluid, idx) & mask
-        square = jnp.sum(jnp.where(fluid_b, self.mg.dot(self.mg), 0.0), axis=1)
+        fluid = kind == FLUID
+        mg = grad_w * m_b  # masked already: ∇W is 0 off the pairs inside h
+        g = mg.sum()
+        fluid_b = gather(fluid, idx) & mask
+        square = jnp.sum(jnp.where(fluid_b, mg.dot(mg), 0.0), axis=1)
         wall_b = gather(kind == WALL, idx) & mask
-        self.g_wall = (self.mg * wall_b.astype(self.g.dtype)).sum()
-        self.g_own = self.g + (BETA - 1.0) * self.g_wall  # the wall slots weighted β in k_i's term
-        d = jnp.sum(self.g_own * self.g, axis=-1) + square
-        ok = self.fluid & (d > jnp.finfo(d.dtype).tiny)
-        self.inv_d = jnp.where(ok, 1.0 / jnp.where(ok, d, 1.0), 0.0)
+        g_own = g + (BETA - 1.0) * (mg * wall_b.astype(g.dtype)).sum()  # the wall slots weighted β in k_i's term
+        d = jnp.sum(g_own * g, axis=-1) + square
+        ok = fluid & (d > jnp.finfo(d.dtype).tiny)
+        return cls(idx=idx, fluid=fluid, mg=mg, g=g, g_own=g_own, inv_d=jnp.where(ok, 1.0 / jnp.where(ok, d, 1.0), 0.0))
 
     def rate(self, v):
         """Σ_j m_j (v_i − v_j)·∇W_ij ``[n]`` on the fluid (0 elsewhere)."""
@@ -204,15 +227,65 @@ class _Operator:
         return jnp.where(self.fluid[:, None], -dt * a, 0.0)
 
 
-def _solve(op, v, warm, residual, scale, unit, tolerance, params, dt, go, fixed=0):
-    """Jacobi iterations from the warm start ``warm`` (see the module docstring):
-    ``residual(v)`` is the clamped residual ``[n]`` (≥ 0), ``scale`` the factor of s_i/D_i,
-    ``unit`` that of the error; ``fixed`` > 0: exactly that many iterations
-    (`Model.solver_iterations`). Returns v, the solve's k (warm start included), its error,
-    its iterations and the residual it left."""
-    v = v + op.kick(warm, dt)
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class _Problem:
+    """One solve's inputs: the velocity it starts from, its warm start, the step's pair data,
+    the density at x_n, dt, the Params, and the rows it acts on (``[n]`` bool)."""
+
+    v: jax.Array
+    warm: jax.Array
+    op: _Operator
+    rho: jax.Array
+    dt: jax.Array
+    params: object
+    rows: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class _Solve:
+    """Which of the two solves (`DENSITY` or `DIVERGENCE`): its residual, the factor of
+    s_i/D_i, the unit of its error and its tolerance."""
+
+    which: int
+
+    def safe_dt(self, pb):
+        return jnp.where(pb.dt > 0, pb.dt, 1.0)
+
+    def linear(self, pb, dv):
+        """The residual's change with the velocity change ``dv`` ``[n]``."""
+        rate = pb.op.rate(dv)
+        return jnp.where(pb.rows, rate if self.which == DIVERGENCE else pb.dt * rate, 0.0)
+
+    def residual(self, pb, v):
+        """The residual before its clamp ``[n]``: the density rate (divergence solve) or the
+        predicted density's excess over ρ0 (density solve), zero off the rows."""
+        if self.which == DIVERGENCE:
+            return self.linear(pb, v)
+        return jnp.where(pb.rows, pb.rho + self.linear(pb, v) - pb.params.rho0, 0.0)
+
+    def scale(self, pb):
+        safe = self.safe_dt(pb)
+        return 1.0 / safe if self.which == DIVERGENCE else 1.0 / (safe * safe)
+
+    def unit(self, pb):
+        return self.safe_dt(pb) / pb.params.rho0 if self.which == DIVERGENCE else 1.0 / pb.params.rho0
+
+    def tolerance(self, pb):
+        return pb.params.divergence_tolerance if self.which == DIVERGENCE else pb.params.solver_tolerance
+
+
+def _iterate(solve, pb, fixed=0):
+    """Jacobi iterations from the warm start (see the module docstring); ``fixed`` > 0:
+    exactly that many iterations (`Model.solver_iterations`). Returns v, the solve's k (warm
+    start included), its error, its iterations and the clamped residual it left."""
+    op, params, dt = pb.op, pb.params, pb.dt
+    v = pb.v + op.kick(pb.warm, dt)
     n_fluid = jnp.maximum(jnp.sum(op.fluid), 1).astype(v.dtype)
-    omega = params.relaxation
+    omega, scale, unit, tolerance = params.relaxation, solve.scale(pb), solve.unit(pb), solve.tolerance(pb)
+
+    def clamped(v):
+        return jnp.maximum(solve.residual(pb, v), 0.0)
 
     def error(s):
         return jnp.sum(s) * unit / n_fluid
@@ -221,20 +294,68 @@ def _solve(op, v, warm, residual, scale, unit, tolerance, params, dt, go, fixed=
         v, k, it, s, _ = c
         dk = omega * scale * s * op.inv_d
         v = v + op.kick(dk, dt)
-        s = residual(v)
+        s = clamped(v)
         return v, k + dk, it + 1, s, error(s)
 
     def unmet(c):
         it = c[2].astype(v.dtype)
-        return go & (it < params.max_iterations) & ((it < params.min_iterations) | (c[4] > tolerance))
+        return (dt > 0) & (it < params.max_iterations) & ((it < params.min_iterations) | (c[4] > tolerance))
 
-    s0 = residual(v)
-    start = (v, warm, jnp.zeros((), jnp.int32), s0, error(s0))
+    s0 = clamped(v)
+    start = (v, pb.warm, jnp.zeros((), jnp.int32), s0, error(s0))
     if fixed:  # a fixed loop, which reverse-mode differentiation goes through
         v, k, it, s, err = jax.lax.fori_loop(0, fixed, lambda _, c: iterate(c), start)
     else:
         v, k, it, s, err = jax.lax.while_loop(unmet, iterate, start)
     return v, k, err, it, s
+
+
+GRADIENT_TOLERANCE = {np.dtype(np.float32): 1e-6, np.dtype(np.float64): 1e-12}
+"""The relative residual (2-norm) to which the implicit gradient's linear solves iterate, by
+dtype; they stop after `GRADIENT_ITERATIONS` if they do not reach it."""
+
+GRADIENT_ITERATIONS = 1000
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _converged(solve, pb):
+    """`_iterate` under `lax.while_loop`, differentiated implicitly (`_converged_jvp`)."""
+    return _iterate(solve, pb)
+
+
+@_converged.defjvp
+def _converged_jvp(solve, primals, tangents):
+    """The solve's derivative on the particles it leaves under pressure (k > 0): their
+    residual r(k; θ) keeps its converged value, ∂r/∂k dk = −∂r/∂θ dθ, solved by BiCGSTAB
+    (Jacobi, the forward iteration, diverges on this unclamped system) preconditioned with the
+    solve's diagonal, under `lax.custom_linear_solve` (whose transpose gives reverse mode the
+    adjoint solve); a particle without pressure keeps k = 0. The tangents of v are those of
+    v + kick(k) with dk."""
+    (pb,), (dpb,) = primals, tangents
+    out = _iterate(solve, pb)
+    k = out[1]
+    dtype = k.dtype
+    active = (k > 0) & pb.rows & (pb.dt > 0)
+    mask = active.astype(dtype)
+
+    def velocity(p, kk):
+        return p.v + p.op.kick(kk, p.dt)
+
+    _, dr = jax.jvp(lambda p: solve.residual(p, velocity(p, k)), (pb,), (dpb,))
+    inverse = jnp.where(active, solve.scale(pb) * pb.op.inv_d, 1.0)  # the inverse of matvec's diagonal
+    tolerance = GRADIENT_TOLERANCE[np.dtype(dtype)]
+
+    def matvec(x):  # −∂r/∂k on the particles under pressure, the identity elsewhere
+        return -mask * solve.linear(pb, pb.op.kick(mask * x, pb.dt)) + (1.0 - mask) * x
+
+    def krylov(mv, b):
+        return jax.scipy.sparse.linalg.bicgstab(mv, b, tol=tolerance, atol=0.0, maxiter=GRADIENT_ITERATIONS,
+                                                M=lambda r: inverse * r)[0]
+
+    dk = jax.lax.custom_linear_solve(matvec, mask * dr, solve=krylov, transpose_solve=krylov)
+    _, dv = jax.jvp(velocity, (pb, k), (dpb, dk))
+    zero_it = np.zeros(out[3].shape, jax.dtypes.float0)
+    return out, (dv, dk, jnp.zeros_like(out[2]), zero_it, jnp.zeros_like(out[4]))
 
 
 def _make_advance(model, sp, rows, update):
@@ -243,7 +364,7 @@ def _make_advance(model, sp, rows, update):
 
     def advance(own, s, nbrs, params, dt):
         dtype = s.x.dtype
-        h, rho0 = params.h, params.rho0
+        h = params.h
         fluid = s.kind == FLUID
         go = dt > 0
         safe = jnp.where(go, dt, 1.0)
@@ -256,22 +377,23 @@ def _make_advance(model, sp, rows, update):
         p0 = jnp.where(fluid, jnp.maximum(eos_lib.pressure(model.eos, s.rho, params), 0.0), 0.0)
         start = jnp.where(go, params.warm_start * own.k, p0 / (rho * rho))
 
-        op = _Operator(pairs.idx, pairs.dx * f_ab, pairs.mask, s.m, s.kind)
+        op = _Operator.build(pairs.idx, pairs.dx * f_ab, pairs.mask, s.m, s.kind)
+        fixed = model.solver_iterations
 
-        def divergence(v):
-            return jnp.where(crowded, jnp.maximum(op.rate(v), 0.0), 0.0)
+        def solved(which, v, warm, rows):
+            pb = _Problem(v=v, warm=warm, op=op, rho=rho, dt=dt, params=params, rows=rows)
+            return _iterate(_Solve(which), pb, fixed) if fixed else _converged(_Solve(which), pb)
 
-        def compression(v):
-            return jnp.where(fluid, jnp.maximum(rho + dt * op.rate(v) - rho0, 0.0), 0.0)
+        def predicted(which, v, rows):
+            pb = _Problem(v=v, warm=jnp.zeros_like(rho), op=op, rho=rho, dt=dt, params=params, rows=rows)
+            return _Solve(which).residual(pb, v) > 0
 
-        warm = jnp.where(divergence(s.v) > 0, params.warm_start * own.k_divergence, 0.0)
-        v, k_div, div_err, div_it, _ = _solve(op, s.v, warm, divergence, 1.0 / safe, safe / rho0,
-                                              params.divergence_tolerance, params, dt, go, model.solver_iterations)
+        warm = jnp.where(predicted(DIVERGENCE, s.v, crowded), params.warm_start * own.k_divergence, 0.0)
+        v, k_div, div_err, div_it, _ = solved(DIVERGENCE, s.v, warm, crowded)
         acc = rhs(s.x, v, rho, s.m, s.kind, nbrs.idx, params).acc
         v = jnp.where(fluid[:, None], v + dt * acc, s.v)
-        warm = jnp.where(compression(v) > 0, start, 0.0)
-        v, k, rho_err, rho_it, residual = _solve(op, v, warm, compression, 1.0 / (safe * safe), 1.0 / rho0,
-                                                 params.solver_tolerance, params, dt, go, model.solver_iterations)
+        warm = jnp.where(predicted(DENSITY, v, fluid), start, 0.0)
+        v, k, rho_err, rho_it, residual = solved(DENSITY, v, warm, fluid)
         # The largest acceleration of the step; at the first carry, that of the warm start.
         a_step = jnp.where(go, (v - s.v) / safe, acc + op.kick(warm, 1.0))
         accel = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(a_step * a_step, axis=-1), 0.0)))
