@@ -53,9 +53,9 @@ import numpy as np
 import jaxsph as js
 from jaxsph.io import atomic_path
 from jaxsph.neighbors import to_box
+from _common import RESULTS
 
 SEED_MODEL = js.Model(kernel="cubic_spline", density="summation", eos="linear", viscosity="morris")
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
 
 def write_json_atomic(path, data):

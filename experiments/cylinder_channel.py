@@ -33,9 +33,8 @@ import time
 import numpy as np
 
 import jaxsph as js
-from jaxsph.io import atomic_path
+from _common import add_out, pyplot, save_figure, save_rows
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
 
 def run(ny: int, t_end: float, case: str = "2D-1", every: float = 0.05):
@@ -73,10 +72,7 @@ def run(ny: int, t_end: float, case: str = "2D-1", every: float = 0.05):
 
 def write_wake(path, res, title):
     """The last frame: the fluid coloured by speed, the walls, the cylinder and the buffers."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     kind, x, v = res.frames.kind[-1], res.frames.x[-1], res.frames.v[-1]
     fluid = kind == js.FLUID
@@ -89,16 +85,11 @@ def write_wake(path, res, title):
     fig.colorbar(dots, ax=ax, label="|v| (m/s)", fraction=0.02)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def write_figure(path, series, reference, case="2D-1"):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     for ny, (t, c_d, c_l, dp) in series.items():
@@ -116,17 +107,12 @@ def write_figure(path, series, reference, case="2D-1"):
     axes[-1].set_xlabel("t (s)")
     axes[0].set_title(f"Cylinder in a channel, Schäfer & Turek {case} (Re = {reference['reynolds']:g})")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def re_sweep(out, ny=41, t_end=4.0, nus=(2e-3, 1e-3, 5e-4)):
     """c_D(Re) from one sweep over ν; writes cylinder_channel_re.{csv,png}."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     scene = js.scenes.cylinder_channel(ny)
     start = time.perf_counter()
@@ -141,7 +127,7 @@ def re_sweep(out, ny=41, t_end=4.0, nus=(2e-3, 1e-3, 5e-4)):
                          c_l_mean=float(c_l[late].mean()), sweep_wall_s=round(wall, 1)))
         print(", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in rows[-1].items()),
               flush=True)
-    js.io.write_rows(os.path.join(out, "cylinder_channel_re.csv"), rows)
+    save_rows(os.path.join(out, "cylinder_channel_re.csv"), rows)
     fig, ax = plt.subplots(figsize=(5, 3.5))
     ax.errorbar([r["reynolds"] for r in rows], [r["c_d_mean"] for r in rows], [r["c_d_std"] for r in rows],
                 marker="o", capsize=3, label=f"jaxsph, one sweep, D/dx = {0.1 * ny / 0.41:.0f} (bars: frame scatter)")
@@ -152,16 +138,14 @@ def re_sweep(out, ny=41, t_end=4.0, nus=(2e-3, 1e-3, 5e-4)):
     ax.set_ylabel("$c_D$")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    with atomic_path(os.path.join(out, "cylinder_channel_re.png")) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
+    save_figure(fig, os.path.join(out, "cylinder_channel_re.png"))
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ny", type=int, nargs="+", default=[41, 62])
     parser.add_argument("--t-end", type=float, default=8.0)
-    parser.add_argument("--out", default=RESULTS)
+    add_out(parser)
     parser.add_argument("--re-sweep", action="store_true", help="c_D(Re) from one sweep over ν instead")
     parser.add_argument("--case", default="2D-1", choices=sorted(js.scenes.SCHAEFER_TUREK))
     args = parser.parse_args(argv)
@@ -180,7 +164,7 @@ def main(argv=None):
     name = "cylinder_channel" if args.case == "2D-1" else "cylinder_channel_2d2"
     write_wake(os.path.join(args.out, f"{name}_wake.png"), res,
                f"Schäfer & Turek {args.case}, ny = {args.ny[-1]}: the wake at t = {res.frames.t[-1]:.3g} s")
-    js.io.write_rows(os.path.join(args.out, f"{name}.csv"), rows)
+    save_rows(os.path.join(args.out, f"{name}.csv"), rows)
     write_figure(os.path.join(args.out, f"{name}.png"), series, js.scenes.SCHAEFER_TUREK[args.case], args.case)
 
 

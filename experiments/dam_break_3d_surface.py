@@ -13,9 +13,8 @@ import argparse
 import os
 
 import jaxsph as js
-from jaxsph.io import atomic_path
+from _common import RESULTS, pyplot, save_figure
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
 
 def main(argv=None):
@@ -27,10 +26,7 @@ def main(argv=None):
     times = (1.5, 3.0)
     res = js.simulate(scene, t_end=times[-1] * ts, n_frames=3)
     print(f"3D dam break: {scene.state.n} particles, {res.steps} steps, {res.wall_time:.1f} s, {res.status.message}")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig = plt.figure(figsize=(12, 4.5))
     h = float(scene.params.h)
@@ -46,9 +42,7 @@ def main(argv=None):
             js.viz.write_mesh(os.path.join(RESULTS, "dam_break_3d_surface.ply"), verts, faces)
     fig.tight_layout()
     png = os.path.join(RESULTS, "dam_break_3d_surface.png")
-    with atomic_path(png) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    print(f"wrote {png}")
+    save_figure(fig, png)
 
 
 if __name__ == "__main__":

@@ -28,8 +28,8 @@ import numpy as np
 import jaxsph as js
 from jaxsph.io import atomic_path
 from jaxsph.kernels import get_kernel
+from _common import RESULTS, pyplot, save_figure
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 T_FRONT = np.linspace(0.0, 2.5, 26)
 T_WALL = np.linspace(3.0, 5.0, 41)
 
@@ -97,10 +97,7 @@ def main(argv=None):
                 w.writerow([name, f"{t:.3f}"] + [f"{g[k]:.5g}" for g in f] + [limit])
     print(f"wrote {path}")
     if not args.no_plot:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        plt = pyplot()
 
         fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
         fig.suptitle(f"dam break, {args.scheme.upper()}: convergence with resolution", fontsize=10)
@@ -116,9 +113,7 @@ def main(argv=None):
         b.set_xlabel("T"), b.set_ylabel("p / (ρ0 g a) at 0.1 column heights, ΔT = 0.2 mean"), b.legend(fontsize=8)
         fig.tight_layout()
         png = os.path.join(RESULTS, f"dam_break_convergence{suffix}.png")
-        with atomic_path(png) as tmp:
-            fig.savefig(tmp, dpi=110, format="png")
-        print(f"wrote {png}")
+        save_figure(fig, png)
 
 
 if __name__ == "__main__":

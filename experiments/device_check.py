@@ -32,6 +32,7 @@ import numpy as np
 
 import jaxsph as js
 from jaxsph.io import atomic_path
+from _common import add_out
 
 SEED_MODEL2 = js.Model(dim=2, kernel="cubic_spline", density="summation", eos="linear", viscosity="morris")
 SEED_MODEL3 = SEED_MODEL2.replace(dim=3)
@@ -92,7 +93,7 @@ def against_cpu(nx, n_steps):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description="accelerator check")
-    parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
+    add_out(parser, what="folder for the JSON file")
     parser.add_argument("--quick", action="store_true", help="tiny sizes, a smoke test")
     parser.add_argument("--budget", type=float, default=240.0, help="seconds for the throughput part")
     args = parser.parse_args(argv)

@@ -34,9 +34,8 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import jaxsph as js  # noqa: E402
-from jaxsph.io import write_rows  # noqa: E402
+from _common import RESULTS, save_rows
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 TIGHT = dict(solver_tolerance=1e-13, divergence_tolerance=1e-12, max_iterations=5000)
 TIGHTER_DAM = dict(solver_tolerance=1e-10, divergence_tolerance=1e-9, max_iterations=1000)
 
@@ -102,8 +101,7 @@ def main(argv=None):
     dam = dam.replace(params=dam.params.replace(**TIGHTER_DAM))
     # (30 fixed iterations do not reach these tolerances: the unrolled run would stop.)
     rows += compare("dam break a/8, 20 steps, tolerance 1e-10", dam, 20, 0, ["shift", "alpha"], 1e-6)
-    write_rows(args.out, rows)
-    print(f"wrote {args.out}")
+    save_rows(args.out, rows)
 
 
 if __name__ == "__main__":

@@ -25,10 +25,9 @@ import sys
 import numpy as np
 
 import jaxsph as js
-from jaxsph.io import write_rows
 from jaxsph.schemes import dfsph
+from _common import RESULTS, save_rows
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
 
 def measure(nx: int, t_end: float, max_iterations: float | None = None) -> list[dict]:
@@ -83,8 +82,7 @@ def main(argv=None) -> int:
     rows = [row for nx in args.nx for bound in args.max_iterations for row in measure(nx, args.t_end, bound)]
     if not args.no_write and rows:
         path = os.path.join(RESULTS, "dfsph_tank.csv")
-        write_rows(path, rows)
-        print(f"wrote {path}")
+        save_rows(path, rows)
     return 0
 
 

@@ -16,9 +16,9 @@ import os
 import numpy as np
 
 import jaxsph as js
-from jaxsph.io import atomic_path, write_rows
+from jaxsph.io import write_rows
+from _common import RESULTS, pyplot, save_figure
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
 
 def inner_pressure(scene, res):
@@ -81,10 +81,7 @@ def main():
           f"Rayleigh with sigma_eff; inviscid: period, period/Rayleigh, status; square: max circularity, "
           f"lowest from t = 0.5 on, status)")
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     window = 50  # one time unit of frames
@@ -112,9 +109,7 @@ def main():
     axes[2].set_xlabel("t"), axes[2].set_ylabel("circularity 4πA/P²"), axes[2].set_title("square drop, nx = 15")
     fig.tight_layout()
     png = os.path.join(RESULTS, "droplets.png")
-    with atomic_path(png) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    print(f"wrote {png}")
+    save_figure(fig, png)
 
 
 if __name__ == "__main__":

@@ -28,8 +28,8 @@ import numpy as np  # noqa: E402
 import optax  # noqa: E402
 
 import jaxsph as js  # noqa: E402
+from _common import add_out, save_rows
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 N_STEPS = 40
 U_TRUE, U_START = 0.3, 0.15
 
@@ -69,14 +69,14 @@ def fit(scene, u_true=U_TRUE, u_start=U_START, *, max_iter=20, tol=1e-10):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default=RESULTS)
+    add_out(parser)
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     history = fit(js.scenes.cylinder_channel(12, dtype=np.float64))
     for it, misfit, u in history:
         print(f"iteration {it}: misfit {misfit:.3e}, U_max = {u:.8f} (true {U_TRUE})")
     rows = [dict(iteration=it, misfit=misfit, u_max=u, u_true=U_TRUE) for it, misfit, u in history]
-    js.io.write_rows(os.path.join(args.out, "inverse_inflow.csv"), rows)
+    save_rows(os.path.join(args.out, "inverse_inflow.csv"), rows)
 
 
 if __name__ == "__main__":

@@ -33,8 +33,8 @@ import optax
 
 import jaxsph as js
 from jaxsph.io import atomic_path
+from _common import RESULTS, pyplot, save_figure
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
 
 def fit_viscosity(scene, nu_true, nu_start, *, n_steps=60, save_every=20, max_iter=50, tol=1e-8):
@@ -150,10 +150,7 @@ def dam_break_inverse(n_per_a=8):
         w.writerow(["iteration", "front_misfit", "nu", "stiffness", "nu_true", "stiffness_true"])
         for row in history:
             w.writerow([row[0], f"{row[1]:.6g}", f"{row[2]:.8g}", f"{row[3]:.8g}", nu_true, f"{k_true:.8g}"])
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     hist = np.asarray(history)
     fig, (a, b, c) = plt.subplots(1, 3, figsize=(13, 3.6))
@@ -168,9 +165,7 @@ def dam_break_inverse(n_per_a=8):
     fig.suptitle(f"Dam break a/{n_per_a}: ν and stiffness from the front history (T ≤ 1.5)")
     fig.tight_layout()
     png = os.path.join(RESULTS, "inverse_dam_break.png")
-    with atomic_path(png) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
+    save_figure(fig, png)
     print(f"wrote {csv_path} and {png}")
     return history
 
@@ -199,10 +194,7 @@ def main(argv=None):
         for row in history:
             w.writerow([row[0], f"{row[1]:.6g}", f"{row[2]:.8g}", nu_true])
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     h = np.asarray(history)
     fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.5))
@@ -214,8 +206,7 @@ def main(argv=None):
     fig.suptitle(f"Taylor–Green nx = {nx}: viscosity from a synthetic trajectory")
     fig.tight_layout()
     png = os.path.join(RESULTS, "inverse_viscosity.png")
-    with atomic_path(png) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+    save_figure(fig, png)
     print(f"wrote {csv_path} and {png}")
     plt.close(fig)
     if not args.quick and args.only is None:

@@ -22,8 +22,8 @@ import time
 import numpy as np
 
 import jaxsph as js
+from _common import add_out, save_rows
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 FLOW_THROUGHS = 5
 
 
@@ -64,7 +64,7 @@ def run(ny: int):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ny", type=int, nargs="+", default=[30])
-    parser.add_argument("--out", default=RESULTS)
+    add_out(parser)
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     rows = []
@@ -72,7 +72,7 @@ def main(argv=None):
         rows.append(run(ny))
         print(", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in rows[-1].items()),
               flush=True)
-    js.io.write_rows(os.path.join(args.out, "open_channel.csv"), rows)
+    save_rows(os.path.join(args.out, "open_channel.csv"), rows)
 
 
 if __name__ == "__main__":

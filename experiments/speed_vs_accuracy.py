@@ -33,9 +33,8 @@ jax.config.update("jax_enable_x64", True)  # for the float64 variant; the others
 import numpy as np
 
 import jaxsph as js
-from jaxsph.io import atomic_path, write_rows
+from _common import add_out, pyplot, save_figure, save_rows
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
 
 def _tgv(n, kernel="wendland_c2", h_over_dx=3.0, density="continuity", diffusion=True, shifting="delta_plus",
@@ -170,15 +169,11 @@ def run_scene(name, resolutions, variants):
 
 
 def write_csv(path, rows):
-    write_rows(path, rows)
-    print(f"wrote {path}")
+    save_rows(path, rows)
 
 
 def plot(name, rows, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(8, 5.5))
     for label in dict.fromkeys(r["variant"] for r in rows):
@@ -197,17 +192,14 @@ def plot(name, rows, path):
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    print(f"wrote {path}")
+    save_figure(fig, path)
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description="error against wall time per method variant")
     parser.add_argument("--quick", action="store_true", help="the reference method at small resolutions")
     parser.add_argument("--scenes", nargs="*", choices=list(VARIANTS), default=list(VARIANTS))
-    parser.add_argument("--out", default=RESULTS, help="folder for the CSV and PNG files")
+    add_out(parser)
     parser.add_argument("--no-plot", action="store_true")
     parser.add_argument("--variants", nargs="*", help="run only the variants whose label contains one of these")
     parser.add_argument("--merge", action="store_true",

@@ -37,10 +37,9 @@ import numpy as np
 
 import jaxsph as js
 from jaxsph import eos as eos_lib
-from jaxsph.io import atomic_path, write_rows
 from jaxsph.model import FLUID
+from _common import add_out, pyplot, save_figure, save_rows
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 EOSES = ("ideal_gas", "linear", "tait")
 DENSITIES = ("summation", "continuity")
 OUTCOMES = ("stable", "density error > 1%", "blew up", "escape")
@@ -137,24 +136,11 @@ def pairing(kernel, h_over_dx, nx, crossings=20.0):
 
 
 def _write_csv(path, rows):
-    write_rows(path, rows)
-    print(f"wrote {path}")
-
-
-def _save(fig, path):
-    import matplotlib.pyplot as plt
-
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    print(f"wrote {path}")
+    save_rows(path, rows)
 
 
 def _plot_maps(rows, limits, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.colors import ListedColormap
 
     colours = ["#4daf4a", "#ffbf00", "#e41a1c", "#377eb8"]
@@ -203,14 +189,11 @@ def _plot_maps(rows, limits, path):
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in colours]
     fig.legend(handles, OUTCOMES, loc="upper center", ncol=4, fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.97))
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def _plot_pairing(rows, positions, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, (a, b, c) = plt.subplots(1, 3, figsize=(14, 4.3))
     for kernel, style in (("cubic_spline", "o-"), ("wendland_c2", "s-")):
@@ -229,15 +212,12 @@ def _plot_pairing(rows, positions, path):
         ax.set_ylim(0, 0.5)
         ax.set_title(f"{kernel}, h = {worst:g} dx, after 20 h/c0")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def _plot_ideal_gas(sweeps, rows, path):
     """Ideal gas against Tait in the dam break at the same c0 and dt."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     key = {eos: sweeps.get(("dam_break", "continuity", eos)) for eos in ("ideal_gas", "tait")}
     if any(v is None for v in key.values()):
@@ -255,14 +235,14 @@ def _plot_ideal_gas(sweeps, rows, path):
         ax.set_aspect("equal")
         ax.set_title(f"{label}: T = {sw.frames.t[last] / ts:.2f}, {sw.status[b].message}", fontsize=9)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description="stability maps and failure cases")
     parser.add_argument("--quick", action="store_true", help="small grids and short runs")
     parser.add_argument("--no-plot", action="store_true")
-    parser.add_argument("--out", default=RESULTS, help="folder for the CSV and PNG files")
+    add_out(parser)
     args = parser.parse_args(argv)
     if args.quick:
         cases = [("taylor_green", 12, 0.05, [0.5, 4.0], [5.0, 20.0]), ("dam_break", 6, 0.3, [0.5, 4.0], [5.0, 20.0])]

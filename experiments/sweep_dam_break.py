@@ -19,8 +19,8 @@ import numpy as np
 
 import jaxsph as js
 from jaxsph.io import atomic_path
+from _common import RESULTS, pyplot, save_figure
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
 
 def run(n_per_a, T_end, alphas, c0_factors):
@@ -72,10 +72,7 @@ def main(argv=None):
     print(f"wrote {path}")
     if args.no_plot:
         return rows
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.5))
     T_ref, Z_ref = js.scenes.martin_moyce_front()
@@ -99,9 +96,7 @@ def main(argv=None):
     fig.suptitle(f"dam break dx = a/{n}: one js.sweep of {len(rows)} members, {sw.wall_time:.0f} s")
     fig.tight_layout()
     png = os.path.join(RESULTS, "sweep_dam_break.png")
-    with atomic_path(png) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    print(f"wrote {png}")
+    save_figure(fig, png)
     return rows
 
 

@@ -20,8 +20,8 @@ import numpy as np
 
 import jaxsph as js
 from jaxsph.io import atomic_path
+from _common import RESULTS, pyplot, save_figure
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 
 
 def run(nx, t_end, n_frames, model=None, h_over_dx=4.0, **scene_args):
@@ -80,10 +80,7 @@ def main(argv=None):
     print(f"wrote {csv_path}")
 
     if not args.no_plot:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        plt = pyplot()
 
         fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4))
         t_fine = np.linspace(0, args.t_end, 200)
@@ -102,9 +99,7 @@ def main(argv=None):
         c.legend(fontsize=8)
         fig.tight_layout()
         png = os.path.join(RESULTS, "taylor_green_decay.png")
-        with atomic_path(png) as tmp:
-            fig.savefig(tmp, dpi=110, format="png")
-        print(f"wrote {png}")
+        save_figure(fig, png)
 
 
 if __name__ == "__main__":

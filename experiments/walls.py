@@ -22,24 +22,11 @@ import numpy as np
 
 import jaxsph as js
 from jaxsph.io import atomic_path
-
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+from _common import RESULTS, pyplot, save_figure
 
 
 def _save(fig, name):
-    path = os.path.join(RESULTS, name)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    print(f"wrote {path}")
+    save_figure(fig, os.path.join(RESULTS, name))
 
 
 def _write_csv(name, header, rows):
@@ -52,7 +39,7 @@ def _write_csv(name, header, rows):
 
 
 def channels():
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     rows = []
     times = (0.0225, 0.045, 0.1125, 0.225, 1.0)
@@ -79,7 +66,7 @@ def channels():
 
 
 def hydrostatic_tank():
-    plt = _plt()
+    plt = pyplot()
     scene = js.scenes.hydrostatic_tank()
     res = js.simulate(scene, t_end=3.0, n_frames=31)
     fluid = res.kind == js.FLUID
@@ -109,7 +96,7 @@ def hydrostatic_tank():
 
 
 def cavity():
-    plt = _plt()
+    plt = pyplot()
     scene = js.scenes.lid_driven_cavity(nx=40)
     res = js.simulate(scene, t_end=15.0, n_frames=151)  # the mean of t = 10–15 over 51 frames
     kernel = js.kernels.get_kernel(scene.model.kernel, 2)
@@ -138,7 +125,7 @@ def cavity():
 
 
 def dam_break():
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4.5))
     T_ref, Z_ref = js.scenes.martin_moyce_front()
     rows = []

@@ -28,8 +28,8 @@ import numpy as np
 import jaxsph as js
 from jaxsph.io import atomic_path
 from jaxsph.kernels import get_kernel
+from _common import RESULTS, pyplot, save_figure
 
-RESULTS = os.path.join(os.path.dirname(__file__), "results")
 TAU_END = 8.0
 FRAMES = 3201  # every 0.0025 τ: an impact pulse lasts about 0.03 τ
 PEAK_WINDOW = 0.5
@@ -104,10 +104,7 @@ def main(argv=None):
                 w.writerow([f"H/{n}", f"{t:.4f}"] + [f"{v:.5g}" for v in p[k]])
     print(f"wrote {path}")
     if not args.no_plot:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        plt = pyplot()
 
         fig, axes = plt.subplots(len(HEIGHTS), 1, figsize=(8, 9), sharex=True)
         for ax, k in zip(axes, range(len(HEIGHTS))):
@@ -119,9 +116,7 @@ def main(argv=None):
         fig.suptitle("wide column (2H × H, tank 5.366 H): far-wall pressure")
         fig.tight_layout()
         png = os.path.join(RESULTS, "wide_column.png")
-        with atomic_path(png) as tmp:
-            fig.savefig(tmp, dpi=110, format="png")
-        print(f"wrote {png}")
+        save_figure(fig, png)
 
 
 if __name__ == "__main__":
