@@ -1,17 +1,12 @@
 """Inverse problem: optax recovers the viscosity from a synthetic trajectory."""
 
-import importlib.util
-import os
-
 import numpy as np
 import pytest
+from _experiments import load_experiment
 
 import jaxsph as js
 
-_spec = importlib.util.spec_from_file_location(
-    "inverse_viscosity", os.path.join(os.path.dirname(__file__), "..", "experiments", "inverse_viscosity.py"))
-inverse = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(inverse)
+inverse = load_experiment("inverse_viscosity")
 
 
 @pytest.mark.slow
