@@ -229,6 +229,7 @@ def _mean_fluid_x(scene, params=None, state=None, n_steps=20):
     return jnp.sum(jnp.where(fluid[:, None], traj.x[-1], 0.0) * jnp.array([1.0, 0.3])) / jnp.sum(fluid), traj
 
 
+@pytest.mark.slow
 def test_unrolled_solves_differentiate_like_central_differences_in_alpha(unrolled_dam):
     scene = unrolled_dam
 
@@ -247,6 +248,7 @@ def test_unrolled_solves_differentiate_like_central_differences_in_alpha(unrolle
     assert float(grad) == pytest.approx(float(fd), rel=1e-4)
 
 
+@pytest.mark.slow
 def test_unrolled_solves_differentiate_like_central_differences_in_the_start(unrolled_dam):
     scene = unrolled_dam
     fluid = np.asarray(scene.state.kind) == js.FLUID
@@ -296,6 +298,7 @@ def _shifted_mean(scene, n_steps):
     return loss
 
 
+@pytest.mark.slow
 def test_implicit_gradient_equals_central_differences_and_the_unrolled_one(tight_tank):
     """`jax.grad` through the while-loop solves (implicit differentiation on the particles under
     pressure, `lax.custom_linear_solve`) against central differences of the same forward and
@@ -311,6 +314,7 @@ def test_implicit_gradient_equals_central_differences_and_the_unrolled_one(tight
     assert implicit == pytest.approx(unrolled, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_implicit_reverse_mode_is_the_transpose_of_its_tangents(small_dam64):
     """Over 10 steps of the moving dam break, where the solves leave particles under pressure
     below ρ0: the reverse pass (the adjoint solves of `custom_linear_solve`'s transpose) gives
