@@ -30,7 +30,7 @@ the scene's initial pressure, which lives in ρ through the Model's EOS). A step
 density solve stops at the bound with the error above its tolerance sets
 `StatusFlag.SOLVER`.
 
-Differentiation of the while-loop form is implicit (`_converged`, a `jax.custom_jvp`): the
+Differentiation of the while-loop form is implicit (`dfsph_solve.converged`, a `jax.custom_jvp`): the
 forward pass runs the iterations as above, and the tangent is that of the converged solve on
 the particles it leaves under pressure (k > 0), whose residual holds its value — the linear
 system ∂r/∂k dk = −∂r/∂θ dθ on that set, solved by BiCGSTAB with the solve's diagonal as its
@@ -54,7 +54,6 @@ Model's terms; the frame pressure is the density solve's p = k ρ².
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -67,13 +66,11 @@ from jaxsph.kinds import FLUID, WALL
 from jaxsph.neighbors import gather, gather_vector, pair_geometry
 from jaxsph.rhs import make_rhs
 from jaxsph.schemes import Scheme
+from jaxsph.schemes.dfsph_solve import DENSITY, DIVERGENCE, Problem, Solve, converged, iterate
 from jaxsph.status import StatusFlag
 from jaxsph.terms import model_terms
 
 __all__ = ["DFSPH", "DfsphState"]
-
-DENSITY, DIVERGENCE = 0, 1
-"""The solves' positions in `DfsphState`'s per-solve arrays."""
 
 BETA = 2.0
 """A wall particle's pressure term is β k_i ∇W_ib: 2 mirrors the fluid particle's pressure
@@ -227,137 +224,6 @@ class _Operator:
         return jnp.where(self.fluid[:, None], -dt * a, 0.0)
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class _Problem:
-    """One solve's inputs: the velocity it starts from, its warm start, the step's pair data,
-    the density at x_n, dt, the Params, and the rows it acts on (``[n]`` bool)."""
-
-    v: jax.Array
-    warm: jax.Array
-    op: _Operator
-    rho: jax.Array
-    dt: jax.Array
-    params: object
-    rows: jax.Array
-
-
-@dataclasses.dataclass(frozen=True)
-class _Solve:
-    """Which of the two solves (`DENSITY` or `DIVERGENCE`): its residual, the factor of
-    s_i/D_i, the unit of its error and its tolerance."""
-
-    which: int
-
-    def safe_dt(self, pb):
-        return jnp.where(pb.dt > 0, pb.dt, 1.0)
-
-    def linear(self, pb, dv):
-        """The residual's change with the velocity change ``dv`` ``[n]``."""
-        rate = pb.op.rate(dv)
-        return jnp.where(pb.rows, rate if self.which == DIVERGENCE else pb.dt * rate, 0.0)
-
-    def residual(self, pb, v):
-        """The residual before its clamp ``[n]``: the density rate (divergence solve) or the
-        predicted density's excess over ρ0 (density solve), zero off the rows."""
-        if self.which == DIVERGENCE:
-            return self.linear(pb, v)
-        return jnp.where(pb.rows, pb.rho + self.linear(pb, v) - pb.params.rho0, 0.0)
-
-    def scale(self, pb):
-        safe = self.safe_dt(pb)
-        return 1.0 / safe if self.which == DIVERGENCE else 1.0 / (safe * safe)
-
-    def unit(self, pb):
-        return self.safe_dt(pb) / pb.params.rho0 if self.which == DIVERGENCE else 1.0 / pb.params.rho0
-
-    def tolerance(self, pb):
-        return pb.params.divergence_tolerance if self.which == DIVERGENCE else pb.params.solver_tolerance
-
-
-def _iterate(solve, pb, fixed=0):
-    """Jacobi iterations from the warm start (see the module docstring); ``fixed`` > 0:
-    exactly that many iterations (`Model.solver_iterations`). Returns v, the solve's k (warm
-    start included), its error, its iterations and the clamped residual it left."""
-    op, params, dt = pb.op, pb.params, pb.dt
-    v = pb.v + op.kick(pb.warm, dt)
-    n_fluid = jnp.maximum(jnp.sum(op.fluid), 1).astype(v.dtype)
-    omega, scale, unit, tolerance = params.relaxation, solve.scale(pb), solve.unit(pb), solve.tolerance(pb)
-
-    def clamped(v):
-        return jnp.maximum(solve.residual(pb, v), 0.0)
-
-    def error(s):
-        return jnp.sum(s) * unit / n_fluid
-
-    def iterate(c):
-        v, k, it, s, _ = c
-        dk = omega * scale * s * op.inv_d
-        v = v + op.kick(dk, dt)
-        s = clamped(v)
-        return v, k + dk, it + 1, s, error(s)
-
-    def unmet(c):
-        it = c[2].astype(v.dtype)
-        return (dt > 0) & (it < params.max_iterations) & ((it < params.min_iterations) | (c[4] > tolerance))
-
-    s0 = clamped(v)
-    start = (v, pb.warm, jnp.zeros((), jnp.int32), s0, error(s0))
-    if fixed:  # a fixed loop, which reverse-mode differentiation goes through
-        v, k, it, s, err = jax.lax.fori_loop(0, fixed, lambda _, c: iterate(c), start)
-    else:
-        v, k, it, s, err = jax.lax.while_loop(unmet, iterate, start)
-    return v, k, err, it, s
-
-
-GRADIENT_TOLERANCE = {np.dtype(np.float32): 1e-6, np.dtype(np.float64): 1e-12}
-"""The relative residual (2-norm) to which the implicit gradient's linear solves iterate, by
-dtype; they stop after `GRADIENT_ITERATIONS` if they do not reach it."""
-
-GRADIENT_ITERATIONS = 1000
-
-
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _converged(solve, pb):
-    """`_iterate` under `lax.while_loop`, differentiated implicitly (`_converged_jvp`)."""
-    return _iterate(solve, pb)
-
-
-@_converged.defjvp
-def _converged_jvp(solve, primals, tangents):
-    """The solve's derivative on the particles it leaves under pressure (k > 0): their
-    residual r(k; θ) keeps its converged value, ∂r/∂k dk = −∂r/∂θ dθ, solved by BiCGSTAB
-    (Jacobi, the forward iteration, diverges on this unclamped system) preconditioned with the
-    solve's diagonal, under `lax.custom_linear_solve` (whose transpose gives reverse mode the
-    adjoint solve); a particle without pressure keeps k = 0. The tangents of v are those of
-    v + kick(k) with dk."""
-    (pb,), (dpb,) = primals, tangents
-    out = _iterate(solve, pb)
-    k = out[1]
-    dtype = k.dtype
-    active = (k > 0) & pb.rows & (pb.dt > 0)
-    mask = active.astype(dtype)
-
-    def velocity(p, kk):
-        return p.v + p.op.kick(kk, p.dt)
-
-    _, dr = jax.jvp(lambda p: solve.residual(p, velocity(p, k)), (pb,), (dpb,))
-    inverse = jnp.where(active, solve.scale(pb) * pb.op.inv_d, 1.0)  # the inverse of matvec's diagonal
-    tolerance = GRADIENT_TOLERANCE[np.dtype(dtype)]
-
-    def matvec(x):  # −∂r/∂k on the particles under pressure, the identity elsewhere
-        return -mask * solve.linear(pb, pb.op.kick(mask * x, pb.dt)) + (1.0 - mask) * x
-
-    def krylov(mv, b):
-        return jax.scipy.sparse.linalg.bicgstab(mv, b, tol=tolerance, atol=0.0, maxiter=GRADIENT_ITERATIONS,
-                                                M=lambda r: inverse * r)[0]
-
-    dk = jax.lax.custom_linear_solve(matvec, mask * dr, solve=krylov, transpose_solve=krylov)
-    _, dv = jax.jvp(velocity, (pb, k), (dpb, dk))
-    zero_it = np.zeros(out[3].shape, jax.dtypes.float0)
-    return out, (dv, dk, jnp.zeros_like(out[2]), zero_it, jnp.zeros_like(out[4]))
-
-
 def _make_advance(model, sp, rows, update):
     kernel = get_kernel(model.kernel, model.dim)
     rhs = _rhs(model, sp, rows)
@@ -381,12 +247,12 @@ def _make_advance(model, sp, rows, update):
         fixed = model.solver_iterations
 
         def solved(which, v, warm, rows):
-            pb = _Problem(v=v, warm=warm, op=op, rho=rho, dt=dt, params=params, rows=rows)
-            return _iterate(_Solve(which), pb, fixed) if fixed else _converged(_Solve(which), pb)
+            pb = Problem(v=v, warm=warm, op=op, rho=rho, dt=dt, params=params, rows=rows)
+            return iterate(Solve(which), pb, fixed) if fixed else converged(Solve(which), pb)
 
         def predicted(which, v, rows):
-            pb = _Problem(v=v, warm=jnp.zeros_like(rho), op=op, rho=rho, dt=dt, params=params, rows=rows)
-            return _Solve(which).residual(pb, v) > 0
+            pb = Problem(v=v, warm=jnp.zeros_like(rho), op=op, rho=rho, dt=dt, params=params, rows=rows)
+            return Solve(which).residual(pb, v) > 0
 
         warm = jnp.where(predicted(DIVERGENCE, s.v, crowded), params.warm_start * own.k_divergence, 0.0)
         v, k_div, div_err, div_it, _ = solved(DIVERGENCE, s.v, warm, crowded)
