@@ -338,6 +338,65 @@ print(json.dumps(dict(import_s=t_import, first_simulate_s=t_first, compile_s=res
 """
 
 
+def _program_bytes(compiled) -> dict:
+    """XLA's buffer sizes of a compiled program, per device: its arguments (the carry), its
+    outputs and its temporaries."""
+    stats = compiled.memory_analysis()
+    return dict(argument_bytes=int(stats.argument_size_in_bytes), output_bytes=int(stats.output_size_in_bytes),
+                temp_bytes=int(stats.temp_size_in_bytes),
+                total_bytes=int(stats.argument_size_in_bytes + stats.output_size_in_bytes + stats.temp_size_in_bytes))
+
+
+def bench_split(nx, n_steps, dim=2, seed=False, repeats=3):
+    """One run on every device of this process (`simulate(..., mesh=...)`, `jaxsph.run.slabs`)
+    against one device, in the same process: warm chunks of ``n_steps`` fixed steps of the
+    Taylor–Green at ``nx`` per axis (float32; the scene's model, or the seed physics with
+    ``seed``), alternated ``repeats`` times (the best of each), and each program's buffers
+    per device (XLA's memory analysis). Run it in a process with several CPU devices
+    (``--xla_force_host_platform_device_count``)."""
+    from jaxsph.run import slabs
+    from jaxsph.run.program import make_simulation
+
+    devices = len(jax.devices())
+    scene = _seed_taylor_green(nx, np.float32, dim) if seed else js.scenes.taylor_green(nx=nx, dim=dim)
+    sim = make_simulation(scene)
+    state, params = sim.prepare(scene.state, scene.params)
+    split = slabs.SplitRun(scene, sim, devices)
+    host = split.init(state, params)
+    dt = np.asarray(0.5 * float(host.limit), sim.dtype)
+    n, t_far = np.int32(n_steps), np.asarray(1e9, sim.dtype)
+    runs = {}
+    if not seed or nx <= 60:  # the one-device run of a large 3D scene does not fit beside the split one
+        carry = sim.init(state, params)
+        runs["one"] = (sim.chunk, carry)
+    bounds = split._size(np.asarray(host.state.x))
+    carry = slabs.distribute(split.layout, split.mesh, bounds, host.state, host.scheme, host, params)
+    runs["split"] = (split.program(carry), carry)
+    times = {key: [] for key in runs}
+    memory = {}
+    for key, (program, carry) in runs.items():
+        memory[key] = _program_bytes(program.lower(carry, params, dt, n, t_far).compile())
+        jax.block_until_ready(program(carry, params, dt, n, t_far))  # compile and warm up
+    for _ in range(repeats):
+        for key, (program, carry) in runs.items():
+            start = time.perf_counter()
+            out = jax.block_until_ready(program(carry, params, dt, n, t_far))
+            times[key].append(time.perf_counter() - start)
+            assert int(out.status) == 0, int(out.status)
+    lay = split.layout
+    row = dict(scene=f"taylor_green_{dim}d" + ("_seed" if seed else ""), nx=nx, particles=int(state.n),
+               devices=devices, steps=n_steps, repeats=repeats, owned_rows=lay.owned, halo_rows=lay.halo,
+               halo_width_h=lay.width / sim.h, rows_per_device=lay.rows)
+    for key in runs:
+        best = min(times[key])
+        row[key] = dict(step_s=best / n_steps, particle_steps_per_s=state.n * n_steps / best,
+                        runs_s=times[key], **memory[key])
+    if "one" in runs:
+        row["rate_ratio"] = row["split"]["particle_steps_per_s"] / row["one"]["particle_steps_per_s"]
+        row["memory_ratio"] = row["split"]["total_bytes"] / row["one"]["total_bytes"]
+    return row
+
+
 def bench_startup(repeats=3):
     """What a fresh script pays before its first frame, median of ``repeats`` fresh processes:
     ``import jaxsph``, the first `simulate` of the default 2D Taylor–Green (nx = 50, to
@@ -434,7 +493,8 @@ def numba_dam_break_median(python, n_per_a, t_end_s, repeats=3):
     return row
 
 
-PARTS = ("taylor_green", "taylor_green_3d", "sweep", "memory", "dam_break", "startup", "splishsplash", "dfsph")
+PARTS = ("taylor_green", "taylor_green_3d", "sweep", "memory", "dam_break", "startup", "splishsplash", "dfsph",
+         "split")
 
 
 def _memory(row) -> str:
@@ -644,6 +704,7 @@ def main(argv=None):
     parser.add_argument("--t-end-s", type=float, help=argparse.SUPPRESS)
     parser.add_argument("--scheme", default="wcsph", help=argparse.SUPPRESS)
     parser.add_argument("--dam-break-3d-dfsph", type=int, metavar="N", help=argparse.SUPPRESS)
+    parser.add_argument("--split", nargs=3, metavar=("NX", "STEPS", "DIM"), help=argparse.SUPPRESS)
     parser.add_argument("--splash-python", metavar="PYTHON",
                         help="an interpreter with pysplishsplash: `--only splishsplash` runs SPlisHSPlasH's WCSPH "
                              "and DFSPH on the dam break to t = 1 s beside jaxsph's WCSPH and DFSPH")
@@ -654,6 +715,10 @@ def main(argv=None):
         return
     if args.dam_break_3d:
         print(json.dumps(bench_dam_break_3d(args.dam_break_3d)))
+        return
+    if args.split:
+        nx, steps, dim = (int(a) for a in args.split)
+        print(json.dumps(bench_split(nx, steps, dim=dim, seed=dim == 3)))
         return
     if args.dam_break_3d_dfsph:
         print(json.dumps(bench_dam_break_3d_dfsph(args.dam_break_3d_dfsph)))
@@ -867,6 +932,22 @@ def main(argv=None):
         print(f"DFSPH dam break 3D a/{round(1 / r['dx_over_a'])}: {r['particles']} particles, "
               f"{r['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s, peak memory {_memory(r)}", flush=True)
         store("dfsph", row)
+    if "split" in parts:
+        # One run on two devices against one (fresh processes with two CPU devices): the 2D
+        # Taylor–Green at nx = 400, and a million-particle 3D one (the seed physics) on two.
+        two = {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+        cases = [(100, 20, 2)] if args.quick else [(400, 20, 2), (100, 2, 3)]
+        rows = []
+        for nx, steps, dim in cases:
+            r = fresh("--split", str(nx), str(steps), str(dim), env=two)
+            one = r.get("one")
+            print(f"split {dim}D nx={nx}: {r['particles']:,} particles on {r['devices']} devices, "
+                  f"{r['split']['particle_steps_per_s'] / 1e6:.3f} M particle-steps/s"
+                  + (f" against {one['particle_steps_per_s'] / 1e6:.3f} on one ({r['rate_ratio']:.2f}x), "
+                     f"{r['memory_ratio']:.2f}x its buffers per device" if one else "")
+                  + f", {r['split']['total_bytes'] / 2**20:.0f} MiB per device", flush=True)
+            rows.append(r)
+        store("split", rows)
     print(f"wrote {args.out}")
 
 

@@ -222,24 +222,31 @@ def stable_order(keys, bound: int):
     return order
 
 
-def sorted_cells(grid: CellGrid, x, run_capacity: int):
-    """Cell coordinates, cell order of the particles, the run table and its largest count."""
+def sorted_cells(grid: CellGrid, x, run_capacity: int, live=None):
+    """Cell coordinates, cell order of the particles, the run table and its largest count.
+
+    ``live`` ``[n]`` (bool, None: all) marks the particles the build sees: the others sort
+    after every cell's and are in no run, so no row finds them."""
     ci = grid.cell_of(x)
     cid = grid.linear(ci)
-    order = stable_order(cid, grid.count)
-    counts = jnp.zeros(grid.count, jnp.int32).at[cid].add(1)
+    if live is not None:
+        cid = jnp.where(live, cid, grid.count)
+    order = stable_order(cid, grid.count + (live is not None))
+    counts = jnp.zeros(grid.count, jnp.int32).at[cid].add(1, mode="drop")
     return (ci, order) + run_table(grid, order, counts, run_capacity, x.shape[0], jnp, device_take)
 
 
-def blocks(grid: CellGrid, x, ci, order, table, row_fn, candidates: int):
+def blocks(grid: CellGrid, x, ci, order, table, row_fn, candidates: int, live=None):
     """``row_fn(rows, candidates, mask, r2)`` over the rows in cell order, in blocks of about
     ``candidates`` candidates (at least 64 rows): ``mask`` marks the candidates closer than
-    the cut-off, ``r2`` their squared distances."""
+    the cut-off, ``r2`` their squared distances. Rows not ``live`` (None: all are) have no
+    candidates."""
     n, d = x.shape
     per_row = len(grid.offsets()) * table.shape[1]
     block = max(1, min(max(64, candidates // per_row), n))
     n_blocks = -(-n // block)
-    rows = jnp.concatenate([order, jnp.full((n_blocks * block - n,), n, jnp.int32)]).reshape(n_blocks, block)
+    ordered = order if live is None else jnp.where(device_take(live, order), order, n)
+    rows = jnp.concatenate([ordered, jnp.full((n_blocks * block - n,), n, jnp.int32)]).reshape(n_blocks, block)
     x_pad = jnp.concatenate([x, jnp.zeros((1, d), x.dtype)])
     c_pad = jnp.concatenate([ci, jnp.zeros((1, d), jnp.int32)])
 

@@ -174,10 +174,11 @@ def _row_prefix_count(mask, run_capacity: int):
     return (in_run + before[:, :, None]).reshape(rows, -1).astype(jnp.int32)
 
 
-def build(grid: CellGrid, x, run_capacity: int, capacity: int, candidates: int = BLOCK_CANDIDATES):
+def build(grid: CellGrid, x, run_capacity: int, capacity: int, candidates: int = BLOCK_CANDIDATES, live=None):
     """The dense list ``[n, capacity]`` of positions ``x`` (in the box frame) and its error
     code (`partition.PartitionErrorCode` bits: a row or a run overflowed; a run's overflow
-    is jax-md's cell-list overflow).
+    is jax-md's cell-list overflow). ``live`` ``[n]`` (None: all) marks the particles of the
+    list: the others have an empty row and are in no row (`sorted_cells`).
 
     A row's neighbours come in the same order whatever ``run_capacity`` and ``capacity``
     are (the candidates' order, padding skipped), so a list built with more room, cut to
@@ -186,7 +187,7 @@ def build(grid: CellGrid, x, run_capacity: int, capacity: int, candidates: int =
     # The list is piecewise constant in x: no derivative flows through it, and none of the
     # build's intermediates is kept for a backward pass.
     x = jax.lax.stop_gradient(x)
-    ci, order, table, max_run = sorted_cells(grid, x, run_capacity)
+    ci, order, table, max_run = sorted_cells(grid, x, run_capacity, live)
 
     def pack(r, cand, mask, r2):
         cs = _row_prefix_count(mask, run_capacity)
@@ -198,7 +199,7 @@ def build(grid: CellGrid, x, run_capacity: int, capacity: int, candidates: int =
         packed = jnp.full((r.shape[0] * width,), n, jnp.int32).at[flat].set(cand.reshape(-1), mode="drop")
         return packed.reshape(-1, width)[:, :capacity], jnp.max(cs[:, -1])
 
-    packed, most = blocks(grid, x, ci, order, table, pack, candidates)
+    packed, most = blocks(grid, x, ci, order, table, pack, candidates, live)
     in_cell_order = packed.reshape(-1, capacity)[:n]
     inverse = jnp.zeros(n, jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
     idx = take(in_cell_order, clamped(inverse, n))

@@ -94,7 +94,7 @@ def _or_and_first(a, b):
     return a[0] | b[0], jnp.minimum(a[1], b[1])
 
 
-def retire(sp, state, params, retired):
+def retire(sp, state, params, retired, owned=None, total=None):
     """Retire the fluid particles outside the domain's non-periodic bounds: each becomes
     `PAD` (no mass, velocity 0, density ρ0; only fluid particles move, so it stays where it
     crossed), so that no sum, no dt rule and no check sees it again.
@@ -103,6 +103,8 @@ def retire(sp, state, params, retired):
     retired so far, and the mask ``[n]`` of this step's particles where the fraction of the
     fluid retired so far passes ``Params.max_retired`` (the particles `StatusFlag.ESCAPE`
     blames; all False below it). A scene periodic on every axis returns its state as it is.
+    In a run split over devices (`jaxsph.slabs`) the counts are of the rows ``owned`` ``[n]``,
+    summed over the mesh by ``total``.
     """
     fluid = state.kind == FLUID
     domain = sp.domain
@@ -118,17 +120,23 @@ def retire(sp, state, params, retired):
         v=jnp.where(gone[:, None], 0.0, state.v).astype(state.v.dtype),
         rho=jnp.where(gone, params.rho0, state.rho).astype(state.rho.dtype),
     )
-    retired = retired + jnp.sum(gone, dtype=jnp.int32)
-    left = jnp.sum(state.kind == FLUID, dtype=jnp.int32)
+    owned = True if owned is None else owned
+    total = total or (lambda a: a)
+    retired = retired + total(jnp.sum(gone & owned, dtype=jnp.int32))
+    left = total(jnp.sum((state.kind == FLUID) & owned, dtype=jnp.int32))
     fraction = retired.astype(state.x.dtype) / jnp.maximum(retired + left, 1).astype(state.x.dtype)
     return state, retired, gone & (fraction > params.max_retired)
 
 
-def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry):
+def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry, part=None, owned=None):
     """Status bits of a new state, the first particle to blame (-1 if none), the state's
     stability limit and the value the scheme's own check measured (−inf without one); ``escaped`` ``[n]`` marks the particles whose retirement passed
     ``Params.max_retired`` (`StatusFlag.ESCAPE`); ``dry``: an inflow found no free slot
-    (`StatusFlag.POOL`; False without zones)."""
+    (`StatusFlag.POOL`; False without zones). With ``part`` (`jaxsph.slabs`) only the rows
+    ``owned`` by this device are checked, and the bits, the particle (a global index) and
+    the limit are the mesh's."""
+    if part is not None:
+        state = state.replace(kind=jnp.where(owned, state.kind, PAD).astype(state.kind.dtype))
     fluid = state.kind == FLUID
     real = state.kind != PAD
     finite = (
@@ -140,7 +148,10 @@ def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry):
     rho_ratio = state.rho / params.rho0
     bad_density = fluid & ((rho_ratio < params.rho_min_ratio) | (rho_ratio > params.rho_max_ratio))
     bad_escape = escaped
-    limit = scheme.limit(model, params, state, own)
+    if part is None:
+        limit = scheme.limit(model, params, state, own)
+    else:
+        limit = part.limit(lambda s, o: scheme.limit(model, params, s, o), state, own)
     too_big = dt > params.dt_tolerance * limit
 
     # One pass over the particles for the status bits and the first particle to blame
@@ -151,6 +162,9 @@ def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry):
     n = codes.shape[0]
     index = jnp.where(codes != 0, jnp.arange(n, dtype=jnp.int32), n)
     found, first = jax.lax.reduce((codes, index), (jnp.int32(0), jnp.int32(n)), _or_and_first, (0,))
+    if part is not None:
+        found, first = part.bits(found), part.first(codes != 0, nbrs)
+        n = part.size
     bits = (
         found
         | jnp.where(too_big, int(StatusFlag.TIMESTEP), 0)
@@ -158,6 +172,8 @@ def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry):
     )
     if dry is not None:
         bits = bits | jnp.where(dry, int(StatusFlag.POOL), 0)
+    if part is not None:
+        bits = part.bits(bits)
     bits = bits.astype(jnp.int32)
     particle = jnp.where(first < n, first, -1).astype(jnp.int32)
     value = jnp.full((), -jnp.inf, state.x.dtype)  # none (−inf, not nan: equal to itself across processes)
@@ -169,12 +185,14 @@ def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry):
     return bits, particle, limit, value
 
 
-def make_step(model, sp, neighbor_update=None, rows=None):
+def make_step(model, sp, neighbor_update=None, rows=None, part=None):
     """``step(carry, params, dt) -> carry``: one status-checked step of the Model's scheme.
 
     ``neighbor_update(nbrs, x) -> nbrs`` defaults to jax-md's update (`update_neighbors`);
     batched runs pass one that rebuilds every member's list together. ``rows``: the static
-    `rhs.RowBlocks` of the scene (or None).
+    `rhs.RowBlocks` of the scene (or None). ``part``: the device's part of a run split over
+    a mesh (`jaxsph.slabs.Part`): its ``before(carry)`` moves particles between devices and
+    fills the halo before the scheme steps, and the checks are the mesh's.
     """
     scheme = resolve(model)
     advance = scheme.make_advance(model, sp, rows, neighbor_update or update_neighbors(sp))
@@ -183,12 +201,15 @@ def make_step(model, sp, neighbor_update=None, rows=None):
     def step(carry, params, dt, active=True):
         """One step; with ``active`` False the carry is returned unchanged (batched loops run
         every member for the longest member's step count and hold the finished ones)."""
+        if part is not None:
+            carry = part.before(carry, params, dt)
         state, own, nbrs = advance(carry.scheme, carry.state, carry.nbrs, params, dt)
         crossed, dry = carry.crossed, None
         if zone_step is not None:
             state, crossed, dry = zone_step(state, nbrs.idx, carry.crossed, params, carry.t + dt, dt)
-        state, retired, escaped = retire(sp, state, params, carry.retired)
-        bits, particle, limit, value = _check(model, scheme, state, own, nbrs, params, dt, escaped, dry)
+        owned = None if part is None else part.owned(nbrs)
+        state, retired, escaped = retire(sp, state, params, carry.retired, owned, part and part.total)
+        bits, particle, limit, value = _check(model, scheme, state, own, nbrs, params, dt, escaped, dry, part, owned)
         bits = jnp.where(active, bits, 0)
         proposed = dataclasses.replace(
             carry, state=state, scheme=own, nbrs=nbrs,

@@ -72,10 +72,13 @@ class Derivatives:
 
 class RowBlocks(NamedTuple):
     """Static row blocks of a scene: ``(start, stop)`` of its fluid and of its wall particles
-    (None where they do not form one block). Found on the host by `row_blocks`."""
+    (None where they do not form one block), found on the host by `row_blocks`; and the rows
+    whose accelerations and shifts are wanted (None: all), the owned rows of a device of a
+    split run (`jaxsph.run.slabs`), whose halo rows need only their density and wall values."""
 
     fluid: tuple[int, int] | None
     wall: tuple[int, int] | None
+    moving: tuple[int, int] | None = None
 
 
 def row_blocks(model, kind) -> RowBlocks | None:
@@ -154,7 +157,9 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
 
     ``rows`` (static `RowBlocks` or None): with a wall block the wall pass runs over those
     rows only (`walls.wall_values`); with a fluid block the density rate and the forces are
-    evaluated on the fluid rows only (wall rows get zeros, as they would after masking).
+    evaluated on the fluid rows only (wall rows get zeros, as they would after masking); with
+    a block of moving rows the forces and the shift are evaluated on those only (zeros
+    elsewhere).
     Long lists of row-local models are evaluated in tiles (`tile_rows`). The values are those
     of the full evaluation.
     """
@@ -166,6 +171,9 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
     wall_rows = rows.wall if rows is not None else None
     open_domain = bool(getattr(getattr(sp, "domain", None), "zones", ()))
     fluid_rows = rows.fluid if rows is not None and terms.row_block else None
+    moving_rows = rows.moving if rows is not None else None
+    if fluid_rows is not None and moving_rows is not None:
+        raise ValueError("make_rhs: a fluid block and a block of moving rows do not combine")
 
     def rhs(x, v, rho, m, kind, idx, params, rho_dt=0.0, v_transport=None) -> Derivatives:
         h = params.h
@@ -209,6 +217,7 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
         fluid = kind == FLUID
         every_row = (0, n)
         force_rows = fluid_rows or every_row
+        accelerated = moving_rows or force_rows
         # Particles move with the transport velocity when the model has one.
         ctx = Context(model=model, params=params, kernel=kernel, all=everyone, block=everyone, x=x, v=v, m=m,
                       kind=kind, rho=rho, v_move=v if v_transport is None else v_transport)
@@ -286,7 +295,7 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
                 return jnp.zeros((d.f_ab.shape[0], model.dim), x.dtype)
             return forces.sum_pairs(pair_terms)
 
-        acc = place(over_rows(pair_forces, force_rows), force_rows, jnp.zeros_like(x))
+        acc = place(over_rows(pair_forces, accelerated), accelerated, jnp.zeros_like(x))
 
         if model.gravity:
             acc = acc + forces.gravity_acceleration(n, params, x.dtype)
@@ -297,7 +306,9 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
         shift = None
         if shifting is not None:
             with jax.named_scope(f"shifting_{model.shifting}"):
-                shift = jnp.where(fluid[:, None], over_rows(lambda d: shifting.shift(on(d)), every_row), 0.0)
+                span = moving_rows or every_row
+                shift = jnp.where(fluid[:, None], place(over_rows(lambda d: shifting.shift(on(d)), span), span,
+                                                        jnp.zeros_like(x)), 0.0)
 
         acc = jnp.where(fluid[:, None], acc, 0.0)
         return Derivatives(acc=acc, drho=drho, rho=rho, p=p, shift=shift)

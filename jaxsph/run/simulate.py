@@ -28,10 +28,11 @@ from jaxsph.neighbors import NeighborConfig
 from jaxsph.rhs import row_blocks
 from jaxsph.results import Frames, Result, Trajectory, decode_status, dt_words, solver_attrs, solver_summary
 from jaxsph.run import checkpoint as checkpoint_lib
+from jaxsph.run import slabs
 from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, plan_steps, stack_kept
 from jaxsph.run.program import make_simulation
 from jaxsph.run.timing import CompileTimer
-from jaxsph.run.validate import check_output, validate, validate_count, validate_params, validate_time
+from jaxsph.run.validate import check_output, check_split, validate, validate_count, validate_params, validate_time
 
 check_scene = validate  # rollout's keyword `validate` shadows the function inside it
 
@@ -109,6 +110,7 @@ def simulate(
     keep_frames: bool = True,
     max_steps: int = MAX_STEPS,
     observers=None,
+    mesh=None,
 ) -> Result:
     """Run ``scene`` to ``t_end`` and save ``n_frames`` frames at exact, equally spaced times.
 
@@ -144,6 +146,11 @@ def simulate(
         checkpoint's frames included, with the frame's `State` (device arrays), as the
         frames and the output file do; e.g. to save a function of the state per frame or
         to write another file format (diffrax's ``SaveAt`` and ``progress_meter``, as objects).
+      mesh: split the run over devices: a `jax.sharding.Mesh` with one ``"space"`` axis, or
+        a device count (the first devices of `jax.devices()`). The domain is cut into one
+        slab per device along its longest axis (`jaxsph.run.slabs`); the frames, the status
+        and the result are those of one device, in the user's particle order. None (the
+        default): one device.
 
     Returns:
       A `Result`; on failure its frames end at the last good frame.
@@ -163,13 +170,16 @@ def simulate(
         checkpoint = check_output("checkpoint", checkpoint)
         if output is not None and os.path.abspath(output) == os.path.abspath(checkpoint):
             raise ConfigError(f"checkpoint: must differ from output, got {checkpoint!r} for both")
+    if mesh is not None:
+        check_split(scene, checkpoint)
     start = time.perf_counter()
     model = scene.model
     writer = None
     with CompileTimer() as timer:
         sim = make_simulation(scene, neighbors)
         state, params = sim.prepare(scene.state, scene.params)
-        carry = sim.init(state, params)
+        split = None if mesh is None else slabs.SplitRun(scene, sim, mesh)
+        carry = sim.init(state, params) if split is None else split.init(state, params)
         plan = plan_steps(model, float(params.dt), float(carry.limit), t_end, n_frames, max_steps)
         dt, n_sub = float(plan.dt[0]), int(plan.n_steps[0])
 
@@ -206,7 +216,10 @@ def simulate(
                 loop_observers.append(ProgressBar(float(t_end), scene.meta.get("name", "simulate"),
                                              initial=store.t[-1] if store.t else 0.0, steps_before=int(carry.step)))
             group = Group(carry, params, *jax.device_put((np.asarray(dt, sim.dtype), np.int32(n_sub))))
-            (carry,), n_regrow = drive(sim, [group], targets, loop_observers)
+            if split is None:
+                (carry,), n_regrow = drive(sim, [group], targets, loop_observers)
+            else:
+                carry, n_regrow = split.drive(carry, params, group.dt, group.n_steps, targets, loop_observers)
         except BaseException:
             if writer is not None:
                 writer.writer.abort()
