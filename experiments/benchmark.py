@@ -358,12 +358,13 @@ def bench_split(nx, n_steps, dim=2, seed=False, repeats=3):
     from jaxsph.run.program import make_simulation
 
     devices = len(jax.devices())
-    scene = _seed_taylor_green(nx, np.float32, dim) if seed else js.scenes.taylor_green(nx=nx, dim=dim)
+    scene = _seed_taylor_green(nx, np.float32, dim)[0] if seed else js.scenes.taylor_green(nx=nx, dim=dim)
     sim = make_simulation(scene)
     state, params = sim.prepare(scene.state, scene.params)
     split = slabs.SplitRun(scene, sim, devices)
     host = split.init(state, params)
     dt = np.asarray(0.5 * float(host.limit), sim.dtype)
+    params = params.replace(dt=dt)  # fixed steps: the chunk takes n_steps of dt
     n, t_far = np.int32(n_steps), np.asarray(1e9, sim.dtype)
     runs = {}
     if not seed or nx <= 60:  # the one-device run of a large 3D scene does not fit beside the split one
@@ -666,6 +667,25 @@ def table(data) -> str:
                 f"checkpointing) and {unr['temp_bytes']['checkpoint'] / 2**20:.1f} MiB with "
                 f"{unr['solver_iterations']} iterations per solve unrolled "
                 f"({unr['temp_bytes']['no_checkpoint'] / 2**20:.1f} MiB).")
+    split = ""
+    if data.get("split"):
+        lines = ["| case | particles | devices | rows per device (owned + 2 halos) | M particle-steps/s | on one "
+                 "device | rate ratio | buffers per device | on one device |", "| --- | --- | --- | --- | --- | --- "
+                 "| --- | --- | --- |"]
+        for r in data["split"]:
+            one = r.get("one")
+            lines.append(
+                f"| {r['scene'].replace('_', ' ')} nx = {r['nx']} | {r['particles']:,} | {r['devices']} | "
+                f"{r['owned_rows']:,} + 2 × {r['halo_rows']:,} | {r['split']['particle_steps_per_s'] / 1e6:.3f} | "
+                + (f"{one['particle_steps_per_s'] / 1e6:.3f} | {r['rate_ratio']:.2f} | " if one else "– | – | ")
+                + f"{r['split']['total_bytes'] / 2**20:,.0f} MiB | "
+                + (f"{one['total_bytes'] / 2**20:,.0f} MiB |" if one else "– |"))
+        split = ("\n\nOne run on two devices (`--only split`: two fake CPU devices of this machine's two cores, "
+                 "warm chunks of 20 fixed steps in 2D and 2 in 3D, the best of three alternated with one device's in "
+                 "the same process; a split chunk starts with the migration and rebuild that every frame interval of "
+                 "a split run starts with; buffers: XLA's arguments, outputs and temporaries of the compiled loop per "
+                 "device; the 3D case has the seed physics and no one-device run beside it):\n\n"
+                 + "\n".join(lines))
     machine = f"{info['cpus']} CPU cores ({info['machine']}, JAX {info['jax']}, backend {info['backend']})"
     return (f"On {machine}; each table is one run of its part of `python experiments/benchmark.py` "
             "(stored in `experiments/results/benchmark.json`). 2D Taylor–Green (`--only taylor_green`): warm "
@@ -685,7 +705,7 @@ def table(data) -> str:
             "three runs):\n\n" + "\n".join(dams)
             + "\n\n3D Taylor–Green (`--only taylor_green_3d`: warm steps, the medians of three runs of N and "
             "of 2N steps, a fresh process per size), with the process's peak memory and the numba step run "
-            "right after each size:\n\n" + "\n".join(tgv3) + startup + splash + own)
+            "right after each size:\n\n" + "\n".join(tgv3) + startup + splash + own + split)
 
 
 def main(argv=None):

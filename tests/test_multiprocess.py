@@ -1,5 +1,7 @@
-"""A sweep across two localhost processes (`jax.distributed`, gloo collectives on the CPU),
-two devices each: every process gets the whole sweep back, equal to the members run alone."""
+"""Two localhost processes (`jax.distributed`, gloo collectives on the CPU), two devices
+each: a sweep across them gives every process the whole sweep, equal to the members run
+alone; one run split over their four devices (`simulate(..., mesh=4)`) is the run of one
+device."""
 
 import socket
 import subprocess
@@ -32,6 +34,14 @@ jax.distributed.shutdown()
 ''' % (NU,)
 
 
+_SPLIT_WORKER = _WORKER.split("import jaxsph as js")[0] + '''import jaxsph as js
+scene = js.scenes.dam_break(dx=1 / 25, dtype=np.float64)
+r = js.simulate(scene, 0.12, 4, mesh=4)
+np.savez(out, x=r.frames.x, v=r.frames.v, rho=r.frames.rho, steps=r.steps, ok=r.status.ok)
+jax.distributed.shutdown()
+'''
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("localhost", 0))
@@ -59,3 +69,22 @@ def test_a_sweep_over_two_processes_equals_its_members_run_alone(tmp_path):
     # One file, written by the first process, holds every member.
     np.testing.assert_array_equal(js.io.load_sweep(str(tmp_path / "p0.h5")).frames.x, first["x"])
     assert not (tmp_path / "p1.h5").exists()
+
+
+@pytest.mark.slow
+def test_one_run_split_over_two_processes_is_the_run_of_one_device(tmp_path):
+    """The a/25 dam break (float64, 517 adaptive steps) on four devices of two processes:
+    both processes hold the same frames, within 1e-10 of one device's."""
+    script = tmp_path / "worker.py"
+    script.write_text(_SPLIT_WORKER)
+    port = _free_port()
+    procs = [subprocess.Popen([sys.executable, str(script), str(port), str(pid), str(tmp_path / f"p{pid}")])
+             for pid in (0, 1)]
+    assert [p.wait(timeout=600) for p in procs] == [0, 0]
+    first, second = (np.load(tmp_path / f"p{pid}.npz") for pid in (0, 1))
+    for name in ("x", "v", "rho", "steps", "ok"):
+        np.testing.assert_array_equal(first[name], second[name], err_msg=name)
+    solo = js.simulate(js.scenes.dam_break(dx=1 / 25, dtype=np.float64), 0.12, 4)
+    assert bool(first["ok"]) and int(first["steps"]) == solo.steps >= 500
+    np.testing.assert_allclose(first["x"], solo.frames.x, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(first["v"], solo.frames.v, rtol=0, atol=1e-10)

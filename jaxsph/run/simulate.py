@@ -147,7 +147,8 @@ def simulate(
         frames and the output file do; e.g. to save a function of the state per frame or
         to write another file format (diffrax's ``SaveAt`` and ``progress_meter``, as objects).
       mesh: split the run over devices: a `jax.sharding.Mesh` with one ``"space"`` axis, or
-        a device count (the first devices of `jax.devices()`). The domain is cut into one
+        a device count (the first devices of `jax.devices()`, every process's under
+        `jax.distributed`, where the first process writes ``output``). The domain is cut into one
         slab per device along its longest axis (`jaxsph.run.slabs`); the frames, the status
         and the result are those of one device, in the user's particle order. None (the
         default): one device.
@@ -197,7 +198,8 @@ def simulate(
             targets = targets[len(store.t) - (1 if n_frames > 1 else 0):]
         loop_observers = [store]
         try:
-            if output is not None:
+            # A run split over the devices of several processes is written once, by the first.
+            if output is not None and (split is None or jax.process_index() == 0):
                 from jaxsph.io import TrajectoryWriter
 
                 writer = _Writer(TrajectoryWriter(output, state.kind, state.m, params, model,

@@ -55,6 +55,7 @@ from jaxsph.model import State
 from jaxsph.neighbors import to_box
 from jaxsph.rhs import RowBlocks
 from jaxsph.run.chunk import make_chunk
+from jaxsph.run.members import to_host
 from jaxsph.terms import model_terms
 
 __all__ = ["AXIS", "Layout", "Part", "SlabList", "collect", "distribute", "halo_levels", "make_layout",
@@ -515,17 +516,25 @@ def distribute(layout: Layout, mesh: Mesh, bounds, state: State, scheme, carry: 
         moved=np.zeros((lay.devices, 2), np.int32))
     sharding = NamedSharding(mesh, PartitionSpec(AXIS))
     whole = NamedSharding(mesh, PartitionSpec())
-    put = functools.partial(jax.tree_util.tree_map, lambda a: jax.device_put(a, sharding))
+    put = functools.partial(jax.tree_util.tree_map, lambda a: _placed(a, sharding))
     scalars = dataclasses.replace(carry, state=None, scheme=None, nbrs=None)
-    scalars = jax.tree_util.tree_map(lambda a: jax.device_put(np.asarray(a), whole), scalars)
+    scalars = jax.tree_util.tree_map(lambda a: _placed(np.asarray(a), whole), scalars)
     return dataclasses.replace(scalars, state=put(local), scheme=put(own), nbrs=put(nbrs))
+
+
+def _placed(a, sharding):
+    """Host array ``a`` (the same in every process) as a global array of ``sharding``: each
+    process places its own devices' parts (`jax.make_array_from_callback`), so the same code
+    runs under `jax.distributed`."""
+    a = np.asarray(a)
+    return jax.make_array_from_callback(a.shape, sharding, lambda index: a[index])
 
 
 def collect(layout: Layout, carry: Carry):
     """``(state, scheme, carry)``: a split run's owned particles as host arrays in the
     user's order, its scheme state likewise, and ``carry`` with those (no neighbour list)."""
     lay = layout
-    host = jax.device_get((carry.state, carry.scheme, carry.nbrs.gid))
+    host = to_host((carry.state, carry.scheme, carry.nbrs.gid))
     state, own, gid = host
     rows = np.arange(gid.shape[0]) % lay.rows
     keep = np.flatnonzero((rows < lay.owned) & (gid >= 0))
@@ -534,8 +543,7 @@ def collect(layout: Layout, carry: Carry):
         raise RuntimeError("a split run lost or duplicated particles: its layout is inconsistent")
     pick = functools.partial(jax.tree_util.tree_map, lambda a: np.asarray(a)[order])
     state, own = pick(state), pick(own)
-    scalars = jax.tree_util.tree_map(np.asarray, jax.device_get(dataclasses.replace(carry, state=None, scheme=None,
-                                                                                     nbrs=None)))
+    scalars = to_host(dataclasses.replace(carry, state=None, scheme=None, nbrs=None))
     return state, own, dataclasses.replace(scalars, state=state, scheme=own, nbrs=None)
 
 
@@ -624,10 +632,9 @@ class SplitRun:
             bounds = self._size(np.asarray(host.state.x))
             carry = distribute(self.layout, self.mesh, bounds, host.state, host.scheme, host, params)
             out = self.program(carry)(carry, params, dt, n_steps, t_frame)
-            status = int(out.status)
+            status, code = (int(np.bitwise_or.reduce(np.atleast_1d(a))) for a in to_host((out.status, out.nbrs.code)))
             if not (status & StatusFlag.NEIGHBOR_OVERFLOW) or (status & FAILURE_MASK):
                 return out, regrowths
-            code = int(np.bitwise_or.reduce(np.asarray(out.nbrs.code)))
             if code == 0:  # an overflow without a code is not this layout's to fix
                 return out, regrowths
             self.need = _grown(dict(self.need, **{k: getattr(self.layout, k) for k in
@@ -660,7 +667,7 @@ class SplitRun:
             for t_frame in targets:
                 out, grown = self._run(carry, params, dt, n_steps, np.asarray(t_frame, self.sim.dtype))
                 regrowths += grown
-                moved = np.asarray(out.nbrs.moved)
+                moved = to_host(out.nbrs.moved)
                 self.migrations += int(moved[:, 0].sum())
                 self.rebuilds += int(moved[0, 1])
                 _, _, carry = collect(self.layout, out)
