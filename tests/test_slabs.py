@@ -47,7 +47,8 @@ _CHILD = textwrap.dedent('''
             r = js.simulate(scene, t_end, n_frames, mesh=mesh)
             key = mesh if isinstance(mesh, int) else "Mesh"
             found[f"{name}/{key}"] = dict(
-                x=float(np.max(np.abs(r.frames.x - solo.frames.x))), v=float(np.max(np.abs(r.frames.v - solo.frames.v))),
+                x=float(np.max(np.abs(r.frames.x - solo.frames.x))),
+                v=float(np.max(np.abs(r.frames.v - solo.frames.v))),
                 rho=float(np.max(np.abs(r.frames.rho - solo.frames.rho))),
                 kind=bool(np.array_equal(r.frames.kind, solo.frames.kind)), steps=r.steps, solo_steps=solo.steps,
                 t=r.frames.t.tolist() == solo.frames.t.tolist(), migrations=made[0].migrations,
@@ -76,7 +77,10 @@ _CHILD = textwrap.dedent('''
     for name, call in {
         "thin": lambda: js.simulate(js.scenes.taylor_green(nx=40, h_over_dx=3.0), 0.01, 2, mesh=4),
         "count": lambda: js.simulate(js.scenes.taylor_green(nx=16), 0.01, 2, mesh=5),
-        "axis": lambda: js.simulate(js.scenes.taylor_green(nx=16), 0.01, 2, mesh=Mesh(np.asarray(jax.devices()), ("x",))),
+        "axis": lambda: js.simulate(js.scenes.taylor_green(nx=16), 0.01, 2,
+                                    mesh=Mesh(np.asarray(jax.devices()), ("x",))),
+        "axes": lambda: js.simulate(js.scenes.taylor_green(nx=16), 0.01, 2,
+                                    mesh=Mesh(np.asarray(jax.devices()).reshape(2, 2), ("members", "space"))),
         "kind": lambda: js.simulate(js.scenes.taylor_green(nx=16), 0.01, 2, mesh="two"),
         "dfsph": lambda: js.simulate(js.scenes.dam_break(dx=1 / 10, scheme="dfsph"), 0.01, 2, mesh=2),
         "checkpoint": lambda: js.simulate(js.scenes.taylor_green(nx=16), 0.01, 2, mesh=2, checkpoint=sys.argv[1]),
@@ -147,6 +151,7 @@ def test_bad_meshes_are_refused_naming_the_argument(split):
     assert "thinner than two halo widths" in errors["thin"] and "use at most 2 devices" in errors["thin"]
     assert errors["count"].startswith("mesh: must be a device count in [1, 4], got 5")
     assert errors["axis"].startswith("mesh: must have a 'space' axis")
+    assert errors["axes"].startswith("mesh: one run splits over one 'space' axis, got axes ('members', 'space')")
     assert errors["kind"].startswith("mesh: must be a jax.sharding.Mesh or a device count, got 'two'")
     assert "Model.scheme = 'dfsph' runs on one device" in errors["dfsph"]
     assert errors["checkpoint"].startswith("checkpoint: a run split over devices is not checkpointed")

@@ -261,8 +261,8 @@ class Part:
         keys = [state.rho, -state.rho, jnp.sum(state.v * state.v, axis=-1)]
         keys += [jnp.sum(a * a, axis=-1) for a in jax.tree_util.tree_leaves(own)
                  if a.ndim == 2 and a.shape == state.v.shape]
-        rows = jnp.stack([jnp.argmax(jnp.where(fluid, k, low)) for k in keys])
-        pick = functools.partial(jax.tree_util.tree_map, lambda a: jnp.take(a, rows, axis=0)
+        extremes = jnp.stack([jnp.argmax(jnp.where(fluid, k, low)) for k in keys])
+        pick = functools.partial(jax.tree_util.tree_map, lambda a: jnp.take(a, extremes, axis=0)
                                  if a.ndim and a.shape[0] == fluid.shape[0] else a)
         every = jax.lax.all_gather((pick(state), pick(own)), AXIS, tiled=True)
         return limit_of(*every)
@@ -271,7 +271,7 @@ class Part:
         gid = jnp.where(mask & self.owned(nbrs), nbrs.gid, self.size)
         return jax.lax.pmin(jnp.min(gid), AXIS)
 
-    # -- moving rows between devices
+    # -- moving particles between devices
     def _send(self, tree, direction: int):
         """``tree`` from each device to its neighbour ``direction`` (+1 up, −1 down) along the
         axis; a device without that neighbour (the ends of a walled axis) gets zeros."""
@@ -282,13 +282,13 @@ class Part:
         return jax.lax.ppermute(tree, AXIS, pairs)
 
     @staticmethod
-    def _take(rows, index):
+    def _take(particles, index):
         """The rows ``index`` of every per-particle array; an index beyond them gives zeros."""
-        return jax.tree_util.tree_map(lambda a: jnp.take(a, index, axis=0, mode="fill", fill_value=0), rows)
+        return jax.tree_util.tree_map(lambda a: jnp.take(a, index, axis=0, mode="fill", fill_value=0), particles)
 
     @staticmethod
-    def _put(rows, index, values):
-        return jax.tree_util.tree_map(lambda a, b: a.at[index].set(b.astype(a.dtype), mode="drop"), rows, values)
+    def _put(particles, index, values):
+        return jax.tree_util.tree_map(lambda a, b: a.at[index].set(b.astype(a.dtype), mode="drop"), particles, values)
 
     def _relative(self, x, bounds):
         """Each row's position along the axis relative to the slab's centre (minimum image on
@@ -306,9 +306,9 @@ class Part:
         d = jax.lax.axis_index(AXIS)
         return (d > 0) | lay.periodic, (d < lay.devices - 1) | lay.periodic
 
-    def _emptied(self, rows, empty, params):
+    def _emptied(self, particles, empty, params):
         """``rows`` with the rows ``empty`` made empty: no particle (gid −1), PAD, no mass."""
-        state, own, gid = rows
+        state, own, gid = particles
         state = state.replace(
             kind=jnp.where(empty, PAD, state.kind).astype(state.kind.dtype),
             m=jnp.where(empty, 0.0, state.m).astype(state.m.dtype),
@@ -316,70 +316,71 @@ class Part:
             rho=jnp.where(empty, params.rho0, state.rho).astype(state.rho.dtype))
         return state, own, jnp.where(empty, -1, gid)
 
-    def _beyond(self, rows, bounds, reach):
+    def _beyond(self, particles, bounds, reach):
         """The owned rows below the slab's lower bound plus ``reach`` and those at or above
         its upper bound less ``reach`` (``reach`` 0: outside the slab), on the sides that
         have a neighbour."""
         lay = self.layout
-        state, _, gid = rows
+        state, _, gid = particles
         live = (jnp.arange(gid.shape[0]) < lay.owned) & (gid >= 0)
         r, half = self._relative(state.x, bounds)
         has_lo, has_hi = self._ends()
         return live & (r < -half + reach) & has_lo, live & (r >= half - reach) & has_hi
 
-    def _encoded(self, rows, index):
+    def _encoded(self, particles, index):
         """The rows ``index`` to send, with gid + 1 in transit, so that a row of zeros (an index
         beyond the rows, or nothing received) is no particle."""
-        s, o, g = self._take(rows, index)
-        return s, o, jnp.where(index < rows[2].shape[0], g + 1, 0)
+        s, o, g = self._take(particles, index)
+        return s, o, jnp.where(index < particles[2].shape[0], g + 1, 0)
 
-    def _migrate(self, rows, bounds, params):
+    def _migrate(self, particles, bounds, params):
         """Owned particles outside the slab to the neighbour's free owned rows; the code bits
         of what did not fit."""
         lay = self.layout
-        n = rows[2].shape[0]
-        down, up = self._beyond(rows, bounds, 0.0)
+        n = particles[2].shape[0]
+        down, up = self._beyond(particles, bounds, 0.0)
         i_down = jnp.nonzero(down, size=lay.moving, fill_value=n)[0]
         i_up = jnp.nonzero(up, size=lay.moving, fill_value=n)[0]
         code = jnp.where((jnp.sum(down) > lay.moving) | (jnp.sum(up) > lay.moving), MOVING, 0)
         self._count = jnp.sum(down | up).astype(jnp.int32)
-        from_above = self._send(self._encoded(rows, i_down), -1)
-        from_below = self._send(self._encoded(rows, i_up), +1)
-        rows = self._emptied(rows, down | up, params)
+        from_above = self._send(self._encoded(particles, i_down), -1)
+        from_below = self._send(self._encoded(particles, i_up), +1)
+        particles = self._emptied(particles, down | up, params)
         incoming = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), from_below, from_above)
         valid = incoming[2] > 0
         order = jnp.nonzero(valid, size=2 * lay.moving, fill_value=2 * lay.moving)[0]
         incoming = self._take(incoming, order)
         incoming = (incoming[0], incoming[1], incoming[2] - 1)
-        free = (jnp.arange(n) < lay.owned) & (rows[2] < 0)
+        free = (jnp.arange(n) < lay.owned) & (particles[2] < 0)
         slots = jnp.nonzero(free, size=2 * lay.moving, fill_value=n)[0]
         count = jnp.sum(valid)
         code = code | jnp.where(count > jnp.sum(free), OWNED, 0)
         slots = jnp.where(jnp.arange(2 * lay.moving) < count, slots, n)
-        return self._put(rows, slots, incoming), code
+        return self._put(particles, slots, incoming), code
 
-    def _choose_halo(self, rows, bounds):
+    def _choose_halo(self, particles, bounds):
         """The owned rows within the halo width of each bound ``[2, halo]`` and the code bit
         where they do not fit."""
         lay = self.layout
-        n = rows[2].shape[0]
-        near_lo, near_hi = self._beyond(rows, bounds, lay.width)
+        n = particles[2].shape[0]
+        near_lo, near_hi = self._beyond(particles, bounds, lay.width)
         send = jnp.stack([jnp.nonzero(near_lo, size=lay.halo, fill_value=n)[0],
                           jnp.nonzero(near_hi, size=lay.halo, fill_value=n)[0]]).astype(jnp.int32)
         code = jnp.where((jnp.sum(near_lo) > lay.halo) | (jnp.sum(near_hi) > lay.halo), HALO, 0)
         return send, code
 
-    def _exchange(self, rows, send, params):
+    def _exchange(self, particles, send, params):
         """The halo rows refilled from their owners: the rows below from the lower neighbour's
         upper send list, the rows above from the upper neighbour's lower one."""
         lay = self.layout
-        n = rows[2].shape[0]
-        below = self._send(self._encoded(rows, send[1]), +1)
-        above = self._send(self._encoded(rows, send[0]), -1)
+        n = particles[2].shape[0]
+        below = self._send(self._encoded(particles, send[1]), +1)
+        above = self._send(self._encoded(particles, send[0]), -1)
         halo = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), below, above)
         halo = (halo[0], halo[1], halo[2] - 1)
-        rows = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[:lay.owned], b.astype(a.dtype)]), rows, halo)
-        return self._emptied(rows, (jnp.arange(n) >= lay.owned) & (rows[2] < 0), params)
+        particles = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[:lay.owned], b.astype(a.dtype)]),
+                                           particles, halo)
+        return self._emptied(particles, (jnp.arange(n) >= lay.owned) & (particles[2] < 0), params)
 
     def _local_frame(self, x, bounds):
         """Positions in the device's neighbour box (the slab and its halos)."""
@@ -392,29 +393,29 @@ class Part:
             along = jnp.mod(along, lay.length)
         return xb.at[:, lay.axis].set(along)
 
-    def _rebuild(self, rows, bounds, params, code):
+    def _rebuild(self, particles, bounds, params, code):
         lay = self.layout
         self._count = jnp.zeros((), jnp.int32)
         if lay.devices > 1:
-            rows, moved = self._migrate(rows, bounds, params)
-            send, halo = self._choose_halo(rows, bounds)
-            rows = self._exchange(rows, send, params)
+            particles, moved = self._migrate(particles, bounds, params)
+            send, halo = self._choose_halo(particles, bounds)
+            particles = self._exchange(particles, send, params)
             code = code | moved | halo
         else:
-            send = jnp.full((2, 0), rows[2].shape[0], jnp.int32)
-        x = rows[0].x
-        live = rows[2] >= 0
+            send = jnp.full((2, 0), particles[2].shape[0], jnp.int32)
+        x = particles[0].x
+        live = particles[2] >= 0
         idx, err = build_list(lay.grid, jax.lax.stop_gradient(self._local_frame(x, bounds)), lay.run_capacity,
                               lay.capacity, live=live)
         code = (code | jnp.where((err & int(_PEC.CELL_LIST_OVERFLOW)) != 0, RUN, 0)
                 | jnp.where((err & int(_PEC.NEIGHBOR_LIST_OVERFLOW)) != 0, LIST, 0))
-        return rows, idx, send, x, code, jnp.stack([self._count, jnp.ones((), jnp.int32)])
+        return particles, idx, send, x, code, jnp.stack([self._count, jnp.ones((), jnp.int32)])
 
     def before(self, carry: Carry, params, dt) -> Carry:
         """Rebuild where due (migration, halo lists, neighbour list), then refill the halo."""
         lay = self.layout
         nb = carry.nbrs
-        rows = (carry.state, carry.scheme, nb.gid)
+        particles = (carry.state, carry.scheme, nb.gid)
         live = nb.gid >= 0
         d = jax.vmap(self.sp.displacement)(carry.state.x, nb.ref)
         moved = jnp.sqrt(jnp.max(jnp.where(live, jnp.sum(d * d, axis=-1), 0.0)))
@@ -423,18 +424,18 @@ class Part:
         due = self.total(due.astype(jnp.int32)) > 0
 
         def rebuild(args):
-            rows, idx, send, ref, code = args
-            return self._rebuild(rows, nb.bounds, params, code)
+            particles, idx, send, ref, code = args
+            return self._rebuild(particles, nb.bounds, params, code)
 
         def refill(args):
-            rows, idx, send, ref, code = args
+            particles, idx, send, ref, code = args
             if lay.devices > 1:
-                rows = self._exchange(rows, send, params)
-            return rows, idx, send, ref, code, jnp.zeros((2,), jnp.int32)
+                particles = self._exchange(particles, send, params)
+            return particles, idx, send, ref, code, jnp.zeros((2,), jnp.int32)
 
-        rows, idx, send, ref, code, moved = jax.lax.cond(due, rebuild, refill,
-                                                         (rows, nb.idx, nb.send, nb.ref, nb.code[0]))
-        state, own, gid = rows
+        particles, idx, send, ref, code, moved = jax.lax.cond(due, rebuild, refill,
+                                                         (particles, nb.idx, nb.send, nb.ref, nb.code[0]))
+        state, own, gid = particles
         nbrs = SlabList(idx=idx, gid=gid, ref=ref, send=send, bounds=nb.bounds, code=code[None].astype(jnp.int32),
                         due=jnp.zeros((1,), bool), moved=nb.moved + moved[None])
         return dataclasses.replace(carry, state=state, scheme=own, nbrs=nbrs)
