@@ -103,7 +103,7 @@ def retire(sp, state, params, retired, owned=None, total=None):
     retired so far, and the mask ``[n]`` of this step's particles where the fraction of the
     fluid retired so far passes ``Params.max_retired`` (the particles `StatusFlag.ESCAPE`
     blames; all False below it). A scene periodic on every axis returns its state as it is.
-    In a run split over devices (`jaxsph.slabs`) the counts are of the rows ``owned`` ``[n]``,
+    In a run split over devices (`jaxsph.run.slabs`) the counts are of the rows ``owned`` ``[n]``,
     summed over the mesh by ``total``.
     """
     fluid = state.kind == FLUID
@@ -132,7 +132,7 @@ def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry, part=None,
     """Status bits of a new state, the first particle to blame (-1 if none), the state's
     stability limit and the value the scheme's own check measured (−inf without one); ``escaped`` ``[n]`` marks the particles whose retirement passed
     ``Params.max_retired`` (`StatusFlag.ESCAPE`); ``dry``: an inflow found no free slot
-    (`StatusFlag.POOL`; False without zones). With ``part`` (`jaxsph.slabs`) only the rows
+    (`StatusFlag.POOL`; False without zones). With ``part`` (`jaxsph.run.slabs`) only the rows
     ``owned`` by this device are checked, and the bits, the particle (a global index) and
     the limit are the mesh's."""
     if part is not None:
@@ -191,7 +191,7 @@ def make_step(model, sp, neighbor_update=None, rows=None, part=None):
     ``neighbor_update(nbrs, x) -> nbrs`` defaults to jax-md's update (`update_neighbors`);
     batched runs pass one that rebuilds every member's list together. ``rows``: the static
     `rhs.RowBlocks` of the scene (or None). ``part``: the device's part of a run split over
-    a mesh (`jaxsph.slabs.Part`): its ``before(carry)`` moves particles between devices and
+    a mesh (`jaxsph.run.slab_part.Part`): its ``before(carry)`` moves particles between devices and
     fills the halo before the scheme steps, and the checks are the mesh's.
     """
     scheme = resolve(model)
