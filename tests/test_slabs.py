@@ -42,9 +42,10 @@ _CHILD = textwrap.dedent('''
 
     def compare(name, scene, t_end, n_frames, meshes):
         solo = js.simulate(scene, t_end, n_frames)
+        runs = {}
         for mesh in meshes:
             made.clear()
-            r = js.simulate(scene, t_end, n_frames, mesh=mesh)
+            r = runs[mesh] = js.simulate(scene, t_end, n_frames, mesh=mesh)
             key = mesh if isinstance(mesh, int) else "Mesh"
             found[f"{name}/{key}"] = dict(
                 x=float(np.max(np.abs(r.frames.x - solo.frames.x))),
@@ -54,9 +55,29 @@ _CHILD = textwrap.dedent('''
                 t=r.frames.t.tolist() == solo.frames.t.tolist(), migrations=made[0].migrations,
                 rebuilds=made[0].rebuilds, devices=made[0].layout.devices, ok=r.status.ok,
                 slab=float(1.0 / made[0].layout.devices), halo=made[0].layout.width)
+        return runs
 
-    compare("dam_break", js.scenes.dam_break(dx=1 / 25, dtype=np.float64), 0.12, 4,
-            [1, 2, 4, Mesh(np.asarray(jax.devices()[:2]), ("space",))])
+    tank = js.scenes.dam_break(dx=1 / 25, dtype=np.float64)
+    tank_runs = compare("dam_break", tank, 0.12, 4, [1, 2, 4, Mesh(np.asarray(jax.devices()[:2]), ("space",))])
+
+    # A checkpoint: the run on 2 devices stopped by an error after its frame at t = 0.08 (the
+    # checkpoint is written before the user's observers see a frame) and run again.
+    class Stop(Exception):
+        pass
+
+    def stop(t, state):
+        if t > 0.07:
+            raise Stop
+
+    try:
+        js.simulate(tank, 0.12, 4, mesh=2, checkpoint=sys.argv[1], observers=[stop])
+    except Stop:
+        pass
+    resumed = js.simulate(tank, 0.12, 4, mesh=2, checkpoint=sys.argv[1])
+    whole = tank_runs[2]
+    found["checkpoint"] = dict(
+        equal=all(np.array_equal(getattr(resumed.frames, k), getattr(whole.frames, k)) for k in ("t", "x", "v", "rho")),
+        steps=[resumed.steps, whole.steps], frames=len(resumed.frames.t))
     compare("tgv3d", js.scenes.taylor_green(nx=28, dim=3, h_over_dx=2.0, dtype=np.float64), 0.04, 3, [2])
     compare("tgv2d_thin", js.scenes.taylor_green(nx=80, h_over_dx=3.0, dtype=np.float64), 0.04, 3, [4])
 
@@ -83,7 +104,8 @@ _CHILD = textwrap.dedent('''
                                     mesh=Mesh(np.asarray(jax.devices()).reshape(2, 2), ("members", "space"))),
         "kind": lambda: js.simulate(js.scenes.taylor_green(nx=16), 0.01, 2, mesh="two"),
         "dfsph": lambda: js.simulate(js.scenes.dam_break(dx=1 / 10, scheme="dfsph"), 0.01, 2, mesh=2),
-        "checkpoint": lambda: js.simulate(js.scenes.taylor_green(nx=16), 0.01, 2, mesh=2, checkpoint=sys.argv[1]),
+        "other_count": lambda: js.simulate(tank, 0.12, 4, mesh=4, checkpoint=sys.argv[1]),
+        "one_device": lambda: js.simulate(tank, 0.12, 4, checkpoint=sys.argv[1]),
     }.items():
         try:
             call()
@@ -154,7 +176,16 @@ def test_bad_meshes_are_refused_naming_the_argument(split):
     assert errors["axes"].startswith("mesh: one run splits over one 'space' axis, got axes ('members', 'space')")
     assert errors["kind"].startswith("mesh: must be a jax.sharding.Mesh or a device count, got 'two'")
     assert "Model.scheme = 'dfsph' runs on one device" in errors["dfsph"]
-    assert errors["checkpoint"].startswith("checkpoint: a run split over devices is not checkpointed")
+    assert "was written by a run on 2 devices, not 4; resume it on the same devices" in errors["other_count"]
+    assert "was written by a run on 2 devices; resume it with mesh=2" in errors["one_device"]
+
+
+@pytest.mark.slow
+def test_a_split_run_resumes_from_its_checkpoint_as_if_uninterrupted(split):
+    """The dam break on 2 devices, stopped by an error after the checkpoint of its frame at
+    t = 0.08 and run again from it: its frames bitwise those of the uninterrupted run."""
+    run = split["checkpoint"]
+    assert run["frames"] == 4 and run["equal"] and run["steps"][0] == run["steps"][1]
 
 
 def test_a_list_of_live_rows_is_the_list_of_those_rows_alone():

@@ -31,6 +31,7 @@ from jaxsph.run import checkpoint as checkpoint_lib
 from jaxsph.run import slabs
 from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, plan_steps, stack_kept
 from jaxsph.run.program import make_simulation
+from jaxsph.run.slab_rollout import SplitRollout
 from jaxsph.run.timing import CompileTimer
 from jaxsph.run.validate import check_output, check_split, validate, validate_count, validate_params, validate_time
 
@@ -133,9 +134,10 @@ def simulate(
         failure, with the failure's step, time, reason, particle and stable dt). The path is
         checked before the run; temporary files a killed run left beside it are removed.
       checkpoint: path of an HDF5 checkpoint, rewritten atomically after every frame interval
-        with the loop state, the neighbour list and the frames so far. If the file exists
-        when the run starts (same scene, t_end and n_frames), the run resumes from it and
-        ends bitwise equal to an uninterrupted run.
+        with the loop state, the neighbour list (a split run: its layout's capacities) and
+        the frames so far. If the file exists when the run starts (same scene, t_end and
+        n_frames, and the same device count), the run resumes from it and ends bitwise
+        equal to an uninterrupted run.
       keep_frames: hold every frame in memory for ``Result.frames`` (True), or only the last
         one (False: for long runs streamed to ``output``; with a ``checkpoint`` the frames are
         held all the same, since a resume writes them again).
@@ -148,7 +150,8 @@ def simulate(
         to write another file format (diffrax's ``SaveAt`` and ``progress_meter``, as objects).
       mesh: split the run over devices: a `jax.sharding.Mesh` with one ``"space"`` axis, or
         a device count (the first devices of `jax.devices()`, every process's under
-        `jax.distributed`, where the first process writes ``output``). The domain is cut into one
+        `jax.distributed`, where the first process writes ``output`` and ``checkpoint``,
+        which every process reads to resume). The domain is cut into one
         slab per device along its longest axis (`jaxsph.run.slabs`); the frames, the status
         and the result are those of one device, in the user's particle order. None (the
         default): one device.
@@ -172,7 +175,7 @@ def simulate(
         if output is not None and os.path.abspath(output) == os.path.abspath(checkpoint):
             raise ConfigError(f"checkpoint: must differ from output, got {checkpoint!r} for both")
     if mesh is not None:
-        check_split(scene, checkpoint)
+        check_split(scene)
     start = time.perf_counter()
     model = scene.model
     writer = None
@@ -194,6 +197,12 @@ def simulate(
             if path is not None:
                 remove_stale_temporaries(path)
         if checkpoint is not None and os.path.exists(checkpoint):
+            recorded = checkpoint_lib.split_layout(checkpoint)
+            if split is not None:
+                split.restore(recorded, checkpoint)
+            elif recorded is not None:
+                raise ConfigError(f"checkpoint: {checkpoint!r} was written by a run on {recorded['devices']} devices; "
+                                  f"resume it with mesh={recorded['devices']} or delete it")
             carry, store = checkpoint_lib.load(checkpoint, digest, carry, sim.kept)
             targets = targets[len(store.t) - (1 if n_frames > 1 else 0):]
         loop_observers = [store]
@@ -208,8 +217,9 @@ def simulate(
                                                              store.crossed):
                     writer.append(t, states[0], kept[0], retired[0], crossed[0])
                 loop_observers.append(writer)
-            if checkpoint is not None:
-                loop_observers.append(checkpoint_lib.Checkpoint(checkpoint, digest, store))
+            if checkpoint is not None and (split is None or jax.process_index() == 0):
+                loop_observers.append(checkpoint_lib.Checkpoint(checkpoint, digest, store,
+                                                                None if split is None else split.capacities))
             for user in users:
                 for t, states in zip(store.t, store.states):
                     user.show(t, states[0])
@@ -287,6 +297,7 @@ def rollout(
     neighbors: NeighborConfig | None = None,
     capacity_factor: float = 2.0,
     validate: bool = True,
+    mesh=None,
 ) -> Trajectory:
     """Fixed-step, differentiable run: ``n_steps`` steps, a frame every ``save_every`` steps.
 
@@ -322,6 +333,11 @@ def rollout(
         that are traced, under `jax.grad` or `jax.jit`, cannot be checked and are skipped),
         and that a given dt is within ``dt_tolerance`` of the initial state's stability
         limit. Pass False to skip the host checks inside a loss evaluated many times.
+      mesh: split the run over devices as `simulate` does (a `jax.sharding.Mesh` with one
+        ``"space"`` axis, or a device count; `jaxsph.run.slab_rollout`). The slab bounds and
+        every device's rows are sized from ``scene.state`` as `simulate` sizes one frame
+        interval; a slab that runs out sets `StatusFlag.NEIGHBOR_OVERFLOW` as the
+        neighbour list does.
 
     Returns:
       A `Trajectory` with frames at steps save_every, 2·save_every, ..., n_steps.
@@ -336,6 +352,8 @@ def rollout(
     if isinstance(capacity_factor, bool) or not isinstance(capacity_factor, (int, float)) or not (
             1.0 <= capacity_factor <= 100.0):
         raise ConfigError(f"capacity_factor: must be a number in [1, 100], got {capacity_factor!r}")
+    if mesh is not None:
+        check_split(scene)
     if validate:
         check_scene(scene, neighbors=neighbors)
         if params is not None and not _traced(params):
@@ -354,8 +372,11 @@ def rollout(
         state = host_state
     else:  # the row blocks of the given kinds (none where they are traced)
         sim = dataclasses.replace(sim, rows=None if sim.space.domain.zones else row_blocks(sim.model, state.kind))
-    step = sim.step
-    carry = sim.init(state, params, nbrs, differentiable=True)
+    split = None if mesh is None else SplitRollout(scene, sim, mesh)
+    if split is None:
+        carry = sim.init(state, params, nbrs, differentiable=True)
+    else:
+        carry = split.init(state, params)
     limit = carry.limit  # the first carry's status check found it
     if validate and not _traced((params.dt, params.dt_tolerance, limit)):
         given, tolerance = float(params.dt), float(params.dt_tolerance)
@@ -363,6 +384,9 @@ def rollout(
             raise ConfigError(
                 f"Params.dt: {given:.4g} s exceeds dt_tolerance = {tolerance:g} times the stability limit "
                 f"{float(limit):.4g} s of the initial state; use a smaller dt (or 0 to take the limit)")
+    if split is not None:
+        return split.run(carry, params, n_steps, save_every, checkpoint)
+    step = sim.step
     dt = jnp.where(params.dt > 0, params.dt, jax.lax.stop_gradient(limit))
 
     def block(cr, _):

@@ -24,7 +24,8 @@ from jaxsph.rhs import RowBlocks
 from jaxsph.run.chunk import make_chunk
 from jaxsph.terms import model_terms
 
-__all__ = ["AXIS", "CODE_WORDS", "Layout", "Part", "SlabList", "chunk_program", "halo_levels"]
+__all__ = ["AXIS", "CODE_WORDS", "Layout", "Part", "SlabList", "carry_specs", "chunk_program", "halo_levels",
+           "split_step"]
 
 AXIS = "space"
 """The mesh axis a run's slabs are split over."""
@@ -338,9 +339,18 @@ class Part:
         return dataclasses.replace(nbrs, code=nbrs.code | jnp.where(stale, STALE, 0).astype(jnp.int32))
 
 
-def _specs(carry: Carry):
-    """The `PartitionSpec` tree of a split run's carry: per-device arrays split along `AXIS`,
-    the clock and the status replicated."""
+def split_step(model, sp, layout: Layout):
+    """One device's step of a split run (`integrators.make_step` with its `Part`)."""
+    part = Part(layout, sp)
+    # The halo rows need their density and wall values, not their accelerations.
+    rows = RowBlocks(None, None, (0, layout.owned)) if layout.devices > 1 else None
+    return make_step(model, sp, neighbor_update=part.update, rows=rows, part=part)
+
+
+def carry_specs(structure):
+    """The `PartitionSpec` tree of a split run's carry of tree structure ``structure``:
+    per-device arrays split along `AXIS`, the clock and the status replicated."""
+    carry = jax.tree_util.tree_unflatten(structure, [0] * structure.num_leaves)
     split = PartitionSpec(AXIS)
     whole = jax.tree_util.tree_map(lambda _: PartitionSpec(), carry)
     return dataclasses.replace(
@@ -354,14 +364,8 @@ def chunk_program(model, sp, layout: Layout, mesh: Mesh, adaptive: bool, structu
     """The compiled chunk loop (`run.chunk.make_chunk`) of a split run: ``chunk(carry,
     params, dt, n_steps, t_frame)`` on carries laid out by `distribute`. ``structure`` is
     the carry's tree structure (a key; the specs follow it)."""
-    part = Part(layout, sp)
-    # The halo rows need their density and wall values, not their accelerations.
-    rows = RowBlocks(None, None, (0, layout.owned)) if layout.devices > 1 else None
-    step = make_step(model, sp, neighbor_update=part.update, rows=rows, part=part)
-    chunk = make_chunk(step, adaptive_dt=adaptive)
-    # A template carry of the structure, for the specs.
-    template = jax.tree_util.tree_unflatten(structure, [0] * structure.num_leaves)
-    specs = _specs(template)
+    chunk = make_chunk(split_step(model, sp, layout), adaptive_dt=adaptive)
+    specs = carry_specs(structure)
     whole = PartitionSpec()
     program = jax.shard_map(chunk, mesh=mesh, in_specs=(specs, whole, whole, whole, whole), out_specs=specs,
                             check_vma=False)

@@ -53,8 +53,8 @@ from jaxsph.run.members import to_host
 from jaxsph.run.slab_part import (AXIS, CODE_WORDS, HALO, LIST, MAX_REGROWTHS, MOVING, OWNED, RUN, STALE, Layout,
                                   Part, SlabList, chunk_program, halo_levels)
 
-__all__ = ["AXIS", "Layout", "Part", "SlabList", "SplitRun", "collect", "distribute", "halo_levels", "make_layout",
-           "mesh_of", "owners", "slab_bounds"]
+__all__ = ["AXIS", "Layout", "Part", "SlabList", "SplitRun", "collect", "distribute", "halo_levels", "laid_out",
+           "make_layout", "mesh_of", "owners", "row_index", "slab_bounds", "slab_list"]
 
 
 def mesh_of(mesh) -> Mesh:
@@ -132,43 +132,62 @@ def make_layout(scene, sim, devices: int, capacities: dict) -> Layout:
                   count=int(scene.state.n))
 
 
-def distribute(layout: Layout, mesh: Mesh, bounds, state: State, scheme, carry: Carry, params) -> Carry:
-    """The carry of a split run from a run's host arrays in the user's order (``state``,
-    the scheme state ``scheme``, the scalars of ``carry``): each slab's particles in its
-    owned rows in the user's order, empty rows after them and in the halos, a rebuild due.
-    Raises ValueError where a slab holds more than the owned rows (`layout.owned`)."""
+def row_index(layout: Layout, bounds, x) -> np.ndarray:
+    """The particle in each device row ``[devices · rows]`` (−1: empty) for the host
+    positions ``x``: each slab's particles in its owned rows in the user's order, empty rows
+    after them and in the halos. Raises ValueError where a slab holds more than the owned
+    rows (`layout.owned`)."""
     lay = layout
-    n_rows = lay.rows
-    x = np.asarray(state.x)
-    who = owners(x[:, lay.axis], bounds)
+    who = owners(np.asarray(x)[:, lay.axis], bounds)
     counts = np.bincount(who, minlength=lay.devices)
     if counts.max() > lay.owned:
         raise ValueError(f"a slab holds {counts.max()} particles, more than {lay.owned} owned rows")
-    index = np.full((lay.devices, n_rows), -1, np.int64)
+    index = np.full((lay.devices, lay.rows), -1, np.int64)
     for d in range(lay.devices):
         mine = np.flatnonzero(who == d)
         index[d, :mine.size] = mine
-    flat = index.reshape(-1)
-    empty = flat < 0
-    safe = np.where(empty, 0, flat)
-    rho0 = float(np.asarray(params.rho0))
+    return index.reshape(-1)
 
-    def laid(a, fill=0):
-        a = np.asarray(a)
-        out = a[safe]
-        out[empty] = fill
-        return out
 
-    local = State(x=laid(state.x), v=laid(state.v), rho=laid(state.rho, rho0), m=laid(state.m),
-                  kind=laid(state.kind, PAD).astype(np.int32))
-    own = jax.tree_util.tree_map(lambda a: laid(a), scheme)
-    k = lay.capacity
-    nbrs = SlabList(
-        idx=np.full((lay.devices * n_rows, k), n_rows, np.int32), gid=flat.astype(np.int32),
-        ref=local.x.copy(), send=np.full((lay.devices * 2, lay.halo), n_rows, np.int32),
-        bounds=np.stack([bounds[:-1], bounds[1:]], axis=1).astype(x.dtype),
+def slab_list(layout: Layout, index, bounds, ref, dtype) -> SlabList:
+    """The `SlabList` (host arrays, every device's) of the rows ``index`` (`row_index`) with
+    the reference positions ``ref``: no list yet and a rebuild due."""
+    lay = layout
+    return SlabList(
+        idx=np.full((lay.devices * lay.rows, lay.capacity), lay.rows, np.int32), gid=index.astype(np.int32),
+        ref=ref, send=np.full((lay.devices * 2, lay.halo), lay.rows, np.int32),
+        bounds=np.stack([bounds[:-1], bounds[1:]], axis=1).astype(dtype),
         code=np.zeros(lay.devices, np.int32), due=np.ones(lay.devices, bool),
         moved=np.zeros((lay.devices, 2), np.int32))
+
+
+def laid_out(index, tree, fills: dict, xp=np):
+    """Every per-particle array of ``tree`` (a `State` or a scheme state) in the device rows
+    ``index`` (`row_index`): an empty row holds ``fills`` of its field (by name; 0 where
+    not named). ``xp``: `numpy` for host arrays, `jax.numpy` for traced ones."""
+    empty = index < 0
+    safe = np.where(empty, 0, index)
+
+    def laid(path, a):
+        out = xp.take(xp.asarray(a), safe, axis=0)
+        fill = fills.get(jax.tree_util.keystr(path[-1:]).lstrip("."), 0)
+        mask = empty.reshape((-1,) + (1,) * (out.ndim - 1))
+        return xp.where(mask, xp.asarray(fill, out.dtype), out)
+
+    return jax.tree_util.tree_map_with_path(laid, tree)
+
+
+def distribute(layout: Layout, mesh: Mesh, bounds, state: State, scheme, carry: Carry, params) -> Carry:
+    """The carry of a split run from a run's host arrays in the user's order (``state``,
+    the scheme state ``scheme``, the scalars of ``carry``), laid out by `row_index`, a
+    rebuild due. Raises ValueError where a slab holds more than the owned rows."""
+    x = np.asarray(state.x)
+    index = row_index(layout, bounds, x)
+    fills = dict(rho=float(np.asarray(params.rho0)), kind=PAD)
+    local = laid_out(index, jax.tree_util.tree_map(np.asarray, state), fills)
+    local = local.replace(kind=local.kind.astype(np.int32))
+    own = laid_out(index, jax.tree_util.tree_map(np.asarray, scheme), {})
+    nbrs = slab_list(layout, index, bounds, local.x.copy(), x.dtype)
     sharding = NamedSharding(mesh, PartitionSpec(AXIS))
     whole = NamedSharding(mesh, PartitionSpec())
     put = functools.partial(jax.tree_util.tree_map, lambda a: _placed(a, sharding))
@@ -238,6 +257,21 @@ class SplitRun:
         self._size(np.asarray(scene.state.x))
         self.migrations = 0  # particles moved between devices at rebuilds (all intervals)
         self.rebuilds = 0  # rebuilds of the lists (all intervals)
+
+    def capacities(self) -> dict:
+        """The capacities the layout is made of, and the device count (what a checkpoint
+        records, so that a resumed run has the uninterrupted run's layout)."""
+        return dict(self.need, devices=self.devices)
+
+    def restore(self, capacities: dict, path) -> None:
+        """The layout of ``capacities`` (`capacities`, read from the checkpoint ``path``), or a
+        ConfigError where they are another device count's."""
+        if capacities is None or capacities.get("devices") != self.devices:
+            written = "one device" if capacities is None else f"{capacities.get('devices')} devices"
+            raise ConfigError(f"checkpoint: {path!r} was written by a run on {written}, not {self.devices}; resume it "
+                              "on the same devices or delete it")
+        self.need = {k: capacities[k] for k in self.need}
+        self.layout = make_layout(self.scene, self.sim, self.devices, self.need)
 
     def _bounds(self, x):
         return slab_bounds(x[:, self.axis], self.lower, self.upper, self.devices, 2 * self.width)

@@ -217,7 +217,6 @@ def sweep(
     members = Members(width, mesh)
     group = members.group
     size = group * math.ceil(size / group)
-    n_times = len(frame_times(t_end, n_frames))
 
     with CompileTimer() as timer:
         sim = make_simulation(scene.replace(params=_take(batch, 0)), neighbors, members=members)

@@ -341,15 +341,12 @@ def ensure_folder(name: str, folder, what: str | None = None) -> None:
         raise ConfigError(f"{name}: {what} is not writable")
 
 
-def check_split(scene, checkpoint=None) -> None:
+def check_split(scene) -> None:
     """What a run split over devices (``simulate(..., mesh=...)``) does not take yet: open
-    boundaries, a scheme other than WCSPH's, a checkpoint (ConfigError naming it)."""
+    boundaries, a scheme other than WCSPH's (ConfigError naming it)."""
     if scene.domain.zones:
         raise ConfigError(f"mesh: a run with open boundaries ({len(scene.domain.zones)} zones) runs on one device; "
                           "pass mesh=None")
     if not str(scene.model.scheme).startswith("wcsph"):
         raise ConfigError(f"mesh: Model.scheme = {scene.model.scheme!r} runs on one device; the split run takes "
                           "the WCSPH schemes")
-    if checkpoint is not None:
-        raise ConfigError(f"checkpoint: a run split over devices is not checkpointed, got checkpoint={checkpoint!r} "
-                          "with a mesh")
