@@ -195,7 +195,9 @@ def make_step(model, sp, neighbor_update=None, rows=None, part=None):
     fills the halo before the scheme steps, and the checks are the mesh's.
     """
     scheme = resolve(model)
-    advance = scheme.make_advance(model, sp, rows, neighbor_update or update_neighbors(sp))
+    update = neighbor_update or update_neighbors(sp)
+    advance = (scheme.make_advance(model, sp, rows, update) if part is None
+               else scheme.make_advance(model, sp, rows, update, part=part))
     zone_step = zones.make_zone_step(model, sp, get_kernel(model.kernel, model.dim), eos_lib.equation(model.eos))
 
     def step(carry, params, dt, active=True):

@@ -53,6 +53,15 @@ def kept_scene():
     return base, base.replace(model=base.model.replace(scheme="kept"))
 
 
+def test_a_scheme_not_ready_for_a_mesh_is_refused_on_one(kept_scene):
+    """A registered scheme runs split over devices only where it says so (`mesh_ready`)."""
+    schemes.register("kept_alone", dataclasses.replace(KEPT, name="kept_alone", mesh_ready=False), replace=True)
+    base, _ = kept_scene
+    alone = base.replace(model=base.model.replace(scheme="kept_alone"))
+    with pytest.raises(js.ConfigError, match="mesh: Model.scheme = 'kept_alone' runs on one device"):
+        js.simulate(alone, 0.01, 2, mesh=1)
+
+
 def test_register_refuses_the_wcsph_names_and_silent_overwrites(kept_scene):
     for name in ("wcsph", "wcsph_leapfrog", ""):
         with pytest.raises(js.ConfigError, match="schemes.register: a scheme name must be"):

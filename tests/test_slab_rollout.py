@@ -104,7 +104,7 @@ def test_rollout_gradients_on_four_devices_are_those_of_one(split_rollout):
 
 
 def test_a_split_rollout_refuses_what_the_split_run_does_not_take():
-    with pytest.raises(js.ConfigError, match="Model.scheme = 'dfsph' runs on one device"):
+    with pytest.raises(js.ConfigError, match="DFSPH's implicit derivative .* runs on one device"):
         js.rollout(js.scenes.dam_break(dx=1 / 10, scheme="dfsph"), n_steps=2, mesh=1)
     with pytest.raises(js.ConfigError, match="mesh: must be a jax.sharding.Mesh or a device count"):
         js.rollout(js.scenes.taylor_green(nx=16), n_steps=2, mesh="two")

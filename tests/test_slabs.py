@@ -81,6 +81,28 @@ _CHILD = textwrap.dedent('''
     compare("tgv3d", js.scenes.taylor_green(nx=28, dim=3, h_over_dx=2.0, dtype=np.float64), 0.04, 3, [2])
     compare("tgv2d_thin", js.scenes.taylor_green(nx=80, h_over_dx=3.0, dtype=np.float64), 0.04, 3, [4])
 
+    # DFSPH: the a/25 dam break with the fluid set moving at 1 m/s along the split axis (and
+    # 5 cm/s of noise), to t = 0.05 on 2 and 4 devices, against one device and against one
+    # device on the other neighbour build (the same run summed in another order).
+    from jaxsph.neighbors import NeighborConfig
+    incompressible = js.scenes.dam_break(dx=1 / 25, scheme="dfsph", dtype=np.float64)
+    fluid = np.asarray(incompressible.state.kind) == 0
+    noise = np.random.default_rng(1).normal(0.0, 0.05, incompressible.state.v.shape)
+    incompressible = incompressible.replace(state=incompressible.state.replace(
+        v=np.where(fluid[:, None], noise + [1.0, 0.0], 0.0)))
+    solo = js.simulate(incompressible, 0.05, 3)
+    other = js.simulate(incompressible, 0.05, 3, neighbors=NeighborConfig(build="jax_md"))
+    gap = lambda a, b, k: float(np.max(np.abs(getattr(a.frames, k) - getattr(b.frames, k))))
+    for mesh in (2, 4):
+        made.clear()
+        r = js.simulate(incompressible, 0.05, 3, mesh=mesh)
+        found[f"dfsph/{mesh}"] = dict(
+            x=gap(r, solo, "x"), v=gap(r, solo, "v"), p=gap(r, solo, "p"), build_x=gap(other, solo, "x"),
+            build_v=gap(other, solo, "v"), steps=[r.steps, solo.steps], ok=r.status.ok,
+            iterations=[r.solver["density_iterations_mean"], solo.solver["density_iterations_mean"]],
+            divergence=[r.solver["divergence_iterations_mean"], solo.solver["divergence_iterations_mean"]],
+            migrations=made[0].migrations, rebuilds=made[0].rebuilds)
+
     # A failure: the same step, time, particle and message as on one device.
     dense = js.scenes.dam_break(dx=1 / 25, dtype=np.float64)
     dense = dense.replace(params=dense.params.replace(rho_min_ratio=0.998))
@@ -103,7 +125,7 @@ _CHILD = textwrap.dedent('''
         "axes": lambda: js.simulate(js.scenes.taylor_green(nx=16), 0.01, 2,
                                     mesh=Mesh(np.asarray(jax.devices()).reshape(2, 2), ("members", "space"))),
         "kind": lambda: js.simulate(js.scenes.taylor_green(nx=16), 0.01, 2, mesh="two"),
-        "dfsph": lambda: js.simulate(js.scenes.dam_break(dx=1 / 10, scheme="dfsph"), 0.01, 2, mesh=2),
+        "dfsph_grad": lambda: js.rollout(js.scenes.dam_break(dx=1 / 10, scheme="dfsph"), n_steps=2, mesh=2),
         "other_count": lambda: js.simulate(tank, 0.12, 4, mesh=4, checkpoint=sys.argv[1]),
         "one_device": lambda: js.simulate(tank, 0.12, 4, checkpoint=sys.argv[1]),
     }.items():
@@ -156,6 +178,22 @@ def test_taylor_green_wraps_and_thin_slabs_are_the_run_of_one_device(split, name
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("mesh", ["2", "4"])
+def test_dfsph_on_devices_is_the_run_of_one_device(split, mesh):
+    """DFSPH's moving dam break on 2 and 4 slabs (42 steps, particles moved between slabs at
+    many rebuilds; each solve's increments refilled on the halos, its error the mesh's):
+    the steps and iterations of one device, and frames that differ from one device's by no
+    more than ten times what one device's own frames differ by when its sums are taken in
+    another order (the other neighbour build), and by under 1e-9 in v."""
+    run = split[f"dfsph/{mesh}"]
+    assert run["ok"] and run["steps"][0] == run["steps"][1] >= 40
+    assert run["iterations"][0] == run["iterations"][1] and run["divergence"][0] == run["divergence"][1]
+    assert run["migrations"] >= 3 and run["rebuilds"] >= 3
+    assert 0 < run["build_v"] and run["v"] <= 10 * run["build_v"] and run["x"] <= 10 * max(run["build_x"], 1e-15)
+    assert run["v"] < 1e-9
+
+
+@pytest.mark.slow
 def test_a_failure_on_devices_is_reported_as_on_one_device(split):
     """A density bound the dam break crosses within its first steps: on 4 devices the same step, time, first particle
     (a global index in the user's order), message and stable dt as on one."""
@@ -175,7 +213,7 @@ def test_bad_meshes_are_refused_naming_the_argument(split):
     assert errors["axis"].startswith("mesh: must have a 'space' axis")
     assert errors["axes"].startswith("mesh: one run splits over one 'space' axis, got axes ('members', 'space')")
     assert errors["kind"].startswith("mesh: must be a jax.sharding.Mesh or a device count, got 'two'")
-    assert "Model.scheme = 'dfsph' runs on one device" in errors["dfsph"]
+    assert "DFSPH's implicit derivative (Model.solver_iterations = 0) runs on one device" in errors["dfsph_grad"]
     assert "was written by a run on 2 devices, not 4; resume it on the same devices" in errors["other_count"]
     assert "was written by a run on 2 devices; resume it with mesh=2" in errors["one_device"]
 

@@ -12,7 +12,8 @@
     timing.py      compile-time accounting
     simulate.py    simulate (host loop) and rollout (pure, differentiable)
     slabs.py       one run split over devices, the host side (mesh, bounds, layout, frame loop)
-    slab_part.py   its device side (rows, halos, migration, the chunk loop under shard_map)
+    slab_part.py   its device side (rows, halos, migration, the mesh's reductions)
+    slab_program.py  its compiled step and chunk loop under shard_map
     slab_rollout.py  rollout split over devices
     sweep.py       sweep and member_params (groups of members through the same driver)
 """

@@ -353,7 +353,7 @@ def rollout(
             1.0 <= capacity_factor <= 100.0):
         raise ConfigError(f"capacity_factor: must be a number in [1, 100], got {capacity_factor!r}")
     if mesh is not None:
-        check_split(scene)
+        check_split(scene, differentiable=True)
     if validate:
         check_scene(scene, neighbors=neighbors)
         if params is not None and not _traced(params):

@@ -1,8 +1,8 @@
 """The device side of a run split over devices (`jaxsph.run.slabs`): each device's rows and
-neighbour list (`SlabList`), the static `Layout`, the halo width (`halo_levels`), what a
-device does before each step and the mesh's reductions (`Part`), and the compiled chunk loop
-under `jax.shard_map` (`chunk_program`). The host side, and the design, are in
-`jaxsph.run.slabs`."""
+neighbour list (`SlabList`), the static `Layout`, the halo width (`halo_levels`), the
+scheme state's per-particle part (`split_own`), and what a device does before each step,
+its halo refills and the mesh's reductions (`Part`). The programs under `jax.shard_map` are
+in `jaxsph.run.slab_program`; the host side, and the design, in `jaxsph.run.slabs`."""
 
 from __future__ import annotations
 
@@ -11,21 +11,16 @@ import functools
 
 import jax
 import jax.numpy as jnp
-from jax.sharding import Mesh, PartitionSpec
 
 from jaxsph._jax_md import partition
 from jaxsph.cell_grid import CellGrid
 from jaxsph.cell_list import build as build_list
-from jaxsph.compiler import jit
-from jaxsph.integrators import Carry, make_step
+from jaxsph.integrators import Carry
 from jaxsph.kinds import FLUID, PAD
 from jaxsph.neighbors import to_box
-from jaxsph.rhs import RowBlocks
-from jaxsph.run.chunk import make_chunk
 from jaxsph.terms import model_terms
 
-__all__ = ["AXIS", "CODE_WORDS", "Layout", "Part", "SlabList", "carry_specs", "chunk_program", "halo_levels",
-           "split_step"]
+__all__ = ["AXIS", "CODE_WORDS", "Layout", "Part", "SlabList", "halo_levels", "join_own", "split_own"]
 
 AXIS = "space"
 """The mesh axis a run's slabs are split over."""
@@ -122,13 +117,27 @@ def halo_levels(model) -> int:
     return levels
 
 
+def split_own(own, fields):
+    """A scheme state as ``(rows, run)``: its per-particle fields (a dict of them; the whole
+    state where ``fields``, `Scheme.particle_fields`, is None) and the rest (the state with
+    those fields None; None where every field is per particle)."""
+    if fields is None:
+        return own, None
+    return {f: getattr(own, f) for f in fields}, dataclasses.replace(own, **{f: None for f in fields})
+
+
+def join_own(rows, run, fields):
+    """The scheme state of `split_own`'s parts."""
+    return rows if fields is None else dataclasses.replace(run, **rows)
+
+
 class Part:
     """A device's part of a split run, inside the compiled program (`integrators.make_step`'s
     ``part``): the rows it owns, the mesh's reductions, and `before`, what happens before
-    each step."""
+    each step. ``fields``: the scheme state's per-particle fields (`Scheme.particle_fields`)."""
 
-    def __init__(self, layout: Layout, sp):
-        self.layout, self.sp = layout, sp
+    def __init__(self, layout: Layout, sp, fields=None):
+        self.layout, self.sp, self.fields = layout, sp, fields
         self.size = layout.count
 
     # -- reductions over the mesh
@@ -146,17 +155,39 @@ class Part:
         """The stability limit of the whole mesh's particles: ``limit_of(state, own)`` (the
         scheme's, a function of maxima over the fluid) of the rows that hold each device's
         extremes (largest and smallest density, largest speed, largest norm of each vector
-        of the scheme state), gathered from every device."""
+        of the scheme state), gathered from every device; the scheme state's fields of the
+        whole run are the mesh's already (`largest`)."""
         fluid = state.kind == FLUID
         low = jnp.asarray(-jnp.inf, state.rho.dtype)
+        rows, run = split_own(own, self.fields)
         keys = [state.rho, -state.rho, jnp.sum(state.v * state.v, axis=-1)]
-        keys += [jnp.sum(a * a, axis=-1) for a in jax.tree_util.tree_leaves(own)
+        keys += [jnp.sum(a * a, axis=-1) for a in jax.tree_util.tree_leaves(rows)
                  if a.ndim == 2 and a.shape == state.v.shape]
         extremes = jnp.stack([jnp.argmax(jnp.where(fluid, k, low)) for k in keys])
-        pick = functools.partial(jax.tree_util.tree_map, lambda a: jnp.take(a, extremes, axis=0)
-                                 if a.ndim and a.shape[0] == fluid.shape[0] else a)
-        every = jax.lax.all_gather((pick(state), pick(own)), AXIS, tiled=True)
-        return limit_of(*every)
+        pick = functools.partial(jax.tree_util.tree_map, lambda a: jnp.take(a, extremes, axis=0))
+        every_state, every_rows = jax.lax.all_gather((pick(state), pick(rows)), AXIS, tiled=True)
+        return limit_of(every_state, join_own(every_rows, run, self.fields))
+
+    def largest(self, a):
+        """The mesh's largest of a device's ``a`` (outside the gradient)."""
+        return jax.lax.pmax(jax.lax.stop_gradient(a), AXIS)
+
+    def argmax(self, values, nbrs):
+        """The global index of the owned row with the mesh's largest of ``values`` ``[rows]``."""
+        mine = jnp.where(self.owned(nbrs), jax.lax.stop_gradient(values), -jnp.inf)
+        i = jnp.argmax(mine)
+        best, who = jax.lax.all_gather((mine[i], nbrs.gid[i]), AXIS)
+        return who[jnp.argmax(best)]
+
+    def refill(self, a, nbrs):
+        """``a`` ``[rows, ...]`` with its halo rows refilled from their owners' rows (one
+        `ppermute` each way), for a value a scheme computes within a step."""
+        lay = self.layout
+        if lay.devices == 1:
+            return a
+        below = self._send(jnp.take(a, nbrs.send[1], axis=0, mode="fill", fill_value=0), +1)
+        above = self._send(jnp.take(a, nbrs.send[0], axis=0, mode="fill", fill_value=0), -1)
+        return jnp.concatenate([a[:lay.owned], below, above])
 
     def first(self, mask, nbrs):
         gid = jnp.where(mask & self.owned(nbrs), nbrs.gid, self.size)
@@ -306,7 +337,8 @@ class Part:
         """Rebuild where due (migration, halo lists, neighbour list), then refill the halo."""
         lay = self.layout
         nb = carry.nbrs
-        particles = (carry.state, carry.scheme, nb.gid)
+        rows, run = split_own(carry.scheme, self.fields)
+        particles = (carry.state, rows, nb.gid)
         live = nb.gid >= 0
         d = jax.vmap(self.sp.displacement)(carry.state.x, nb.ref)
         moved = jnp.sqrt(jnp.max(jnp.where(live, jnp.sum(d * d, axis=-1), 0.0)))
@@ -329,7 +361,7 @@ class Part:
         state, own, gid = particles
         nbrs = SlabList(idx=idx, gid=gid, ref=ref, send=send, bounds=nb.bounds, code=code[None].astype(jnp.int32),
                         due=jnp.zeros((1,), bool), moved=nb.moved + moved[None])
-        return dataclasses.replace(carry, state=state, scheme=own, nbrs=nbrs)
+        return dataclasses.replace(carry, state=state, scheme=join_own(own, run, self.fields), nbrs=nbrs)
 
     def update(self, nbrs: SlabList, x) -> SlabList:
         """The scheme's neighbour update: the list stays (the rebuild is `before`'s); a row
@@ -337,36 +369,3 @@ class Part:
         d = jax.vmap(self.sp.displacement)(jax.lax.stop_gradient(x), nbrs.ref)
         stale = jnp.any((nbrs.gid >= 0) & (jnp.sum(d * d, axis=-1) > self.layout.threshold ** 2))
         return dataclasses.replace(nbrs, code=nbrs.code | jnp.where(stale, STALE, 0).astype(jnp.int32))
-
-
-def split_step(model, sp, layout: Layout):
-    """One device's step of a split run (`integrators.make_step` with its `Part`)."""
-    part = Part(layout, sp)
-    # The halo rows need their density and wall values, not their accelerations.
-    rows = RowBlocks(None, None, (0, layout.owned)) if layout.devices > 1 else None
-    return make_step(model, sp, neighbor_update=part.update, rows=rows, part=part)
-
-
-def carry_specs(structure):
-    """The `PartitionSpec` tree of a split run's carry of tree structure ``structure``:
-    per-device arrays split along `AXIS`, the clock and the status replicated."""
-    carry = jax.tree_util.tree_unflatten(structure, [0] * structure.num_leaves)
-    split = PartitionSpec(AXIS)
-    whole = jax.tree_util.tree_map(lambda _: PartitionSpec(), carry)
-    return dataclasses.replace(
-        whole, state=jax.tree_util.tree_map(lambda _: split, carry.state),
-        scheme=jax.tree_util.tree_map(lambda _: split, carry.scheme),
-        nbrs=jax.tree_util.tree_map(lambda _: split, carry.nbrs))
-
-
-@functools.lru_cache(maxsize=16)
-def chunk_program(model, sp, layout: Layout, mesh: Mesh, adaptive: bool, structure):
-    """The compiled chunk loop (`run.chunk.make_chunk`) of a split run: ``chunk(carry,
-    params, dt, n_steps, t_frame)`` on carries laid out by `distribute`. ``structure`` is
-    the carry's tree structure (a key; the specs follow it)."""
-    chunk = make_chunk(split_step(model, sp, layout), adaptive_dt=adaptive)
-    specs = carry_specs(structure)
-    whole = PartitionSpec()
-    program = jax.shard_map(chunk, mesh=mesh, in_specs=(specs, whole, whole, whole, whole), out_specs=specs,
-                            check_vma=False)
-    return jit(program)

@@ -29,8 +29,10 @@ from jax.sharding import PartitionSpec
 from jaxsph.integrators import blank_carry, first_carry
 from jaxsph.kinds import PAD
 from jaxsph.results import Trajectory
-from jaxsph.run.slab_part import AXIS, carry_specs, split_step
+from jaxsph.run.slab_part import AXIS, join_own, split_own
+from jaxsph.run.slab_program import carry_specs, split_step
 from jaxsph.run.slabs import SplitRun, laid_out, row_index, slab_list
+from jaxsph.schemes import resolve
 
 __all__ = ["SplitRollout"]
 
@@ -48,6 +50,9 @@ class SplitRollout:
         self.sim, self.mesh, self.layout = sim, run.mesh, run.layout
         self.step = split_step(sim.model, sim.space, self.layout)
 
+    def _specs(self, carry):
+        return carry_specs(jax.tree_util.tree_structure(carry), resolve(self.sim.model).particle_fields)
+
     def init(self, state, params):
         """The first carry of ``state`` (a dt = 0 step), on the mesh; differentiable."""
         lay, sim = self.layout, self.sim
@@ -55,12 +60,14 @@ class SplitRollout:
         fills = dict(rho=params.rho0, kind=PAD)
         local = laid_out(self.index, state, fills, xp=jnp)
         local = local.replace(kind=local.kind.astype(jnp.int32))
-        own = laid_out(self.index, blank.scheme, {}, xp=jnp)
+        fields = resolve(sim.model).particle_fields
+        rows, run = split_own(blank.scheme, fields)
+        own = join_own(laid_out(self.index, rows, {}, xp=jnp), run, fields)
         with jax.ensure_compile_time_eval():
             nbrs = slab_list(lay, self.index, self.bounds, np.zeros((self.index.size, sim.model.dim)), sim.dtype)
         nbrs = dataclasses.replace(nbrs, ref=jax.lax.stop_gradient(local.x))
         carry = dataclasses.replace(blank, state=local, scheme=own, nbrs=nbrs)
-        specs, whole = carry_specs(jax.tree_util.tree_structure(carry)), PartitionSpec()
+        specs, whole = self._specs(carry), PartitionSpec()
         zero = jnp.zeros((), sim.dtype)
         first = jax.shard_map(lambda c, p: first_carry(self.step, c, p, zero), mesh=self.mesh,
                               in_specs=(specs, whole), out_specs=specs, check_vma=False)
@@ -71,7 +78,7 @@ class SplitRollout:
         stability limit, outside the gradient) from the carry of `init`, a frame every
         ``save_every``; frames and the final state in the user's particle order."""
         lay, step = self.layout, self.step
-        specs, whole = carry_specs(jax.tree_util.tree_structure(carry)), PartitionSpec()
+        specs, whole = self._specs(carry), PartitionSpec()
         rows = PartitionSpec(None, AXIS)
 
         def loop(carry, params):

@@ -51,7 +51,9 @@ from jaxsph.kinds import PAD
 from jaxsph.model import State
 from jaxsph.run.members import to_host
 from jaxsph.run.slab_part import (AXIS, CODE_WORDS, HALO, LIST, MAX_REGROWTHS, MOVING, OWNED, RUN, STALE, Layout,
-                                  Part, SlabList, chunk_program, halo_levels)
+                                  Part, SlabList, halo_levels, join_own, split_own)
+from jaxsph.run.slab_program import chunk_program
+from jaxsph.schemes import resolve
 
 __all__ = ["AXIS", "Layout", "Part", "SlabList", "SplitRun", "collect", "distribute", "halo_levels", "laid_out",
            "make_layout", "mesh_of", "owners", "row_index", "slab_bounds", "slab_list"]
@@ -177,23 +179,27 @@ def laid_out(index, tree, fills: dict, xp=np):
     return jax.tree_util.tree_map_with_path(laid, tree)
 
 
-def distribute(layout: Layout, mesh: Mesh, bounds, state: State, scheme, carry: Carry, params) -> Carry:
+def distribute(layout: Layout, mesh: Mesh, bounds, state: State, scheme, carry: Carry, params,
+               fields=None) -> Carry:
     """The carry of a split run from a run's host arrays in the user's order (``state``,
-    the scheme state ``scheme``, the scalars of ``carry``), laid out by `row_index`, a
-    rebuild due. Raises ValueError where a slab holds more than the owned rows."""
+    the scheme state ``scheme`` with its per-particle ``fields``, `Scheme.particle_fields`,
+    the scalars of ``carry``), laid out by `row_index`, a rebuild due. Raises ValueError
+    where a slab holds more than the owned rows."""
     x = np.asarray(state.x)
     index = row_index(layout, bounds, x)
     fills = dict(rho=float(np.asarray(params.rho0)), kind=PAD)
     local = laid_out(index, jax.tree_util.tree_map(np.asarray, state), fills)
     local = local.replace(kind=local.kind.astype(np.int32))
-    own = laid_out(index, jax.tree_util.tree_map(np.asarray, scheme), {})
+    rows, run = split_own(jax.tree_util.tree_map(np.asarray, scheme), fields)
+    rows = laid_out(index, rows, {})
     nbrs = slab_list(layout, index, bounds, local.x.copy(), x.dtype)
     sharding = NamedSharding(mesh, PartitionSpec(AXIS))
     whole = NamedSharding(mesh, PartitionSpec())
     put = functools.partial(jax.tree_util.tree_map, lambda a: _placed(a, sharding))
-    scalars = dataclasses.replace(carry, state=None, scheme=None, nbrs=None)
-    scalars = jax.tree_util.tree_map(lambda a: _placed(np.asarray(a), whole), scalars)
-    return dataclasses.replace(scalars, state=put(local), scheme=put(own), nbrs=put(nbrs))
+    copy = functools.partial(jax.tree_util.tree_map, lambda a: _placed(np.asarray(a), whole))
+    scalars = copy(dataclasses.replace(carry, state=None, scheme=None, nbrs=None))
+    return dataclasses.replace(scalars, state=put(local), scheme=join_own(put(rows), copy(run), fields),
+                               nbrs=put(nbrs))
 
 
 def _placed(a, sharding):
@@ -204,19 +210,20 @@ def _placed(a, sharding):
     return jax.make_array_from_callback(a.shape, sharding, lambda index: a[index])
 
 
-def collect(layout: Layout, carry: Carry):
+def collect(layout: Layout, carry: Carry, fields=None):
     """``(state, scheme, carry)``: a split run's owned particles as host arrays in the
-    user's order, its scheme state likewise, and ``carry`` with those (no neighbour list)."""
+    user's order, its scheme state likewise (the per-particle ``fields``; the others are
+    the mesh's), and ``carry`` with those (no neighbour list)."""
     lay = layout
-    host = to_host((carry.state, carry.scheme, carry.nbrs.gid))
-    state, own, gid = host
+    rows, run = split_own(carry.scheme, fields)
+    state, own, gid, run = to_host((carry.state, rows, carry.nbrs.gid, run))
     rows = np.arange(gid.shape[0]) % lay.rows
     keep = np.flatnonzero((rows < lay.owned) & (gid >= 0))
     order = keep[np.argsort(gid[keep], kind="stable")]
     if order.size != lay.count or not np.array_equal(gid[order], np.arange(lay.count)):
         raise RuntimeError("a split run lost or duplicated particles: its layout is inconsistent")
     pick = functools.partial(jax.tree_util.tree_map, lambda a: np.asarray(a)[order])
-    state, own = pick(state), pick(own)
+    state, own = pick(state), join_own(pick(own), run, fields)
     scalars = to_host(dataclasses.replace(carry, state=None, scheme=None, nbrs=None))
     return state, own, dataclasses.replace(scalars, state=state, scheme=own, nbrs=None)
 
@@ -243,6 +250,7 @@ class SplitRun:
 
     def __init__(self, scene, sim, mesh):
         self.scene, self.sim = scene, sim
+        self.fields = resolve(sim.model).particle_fields
         self.mesh = mesh_of(mesh)
         self.devices = self.mesh.devices.size
         domain = scene.domain
@@ -319,7 +327,7 @@ class SplitRun:
         regrowths = 0
         while True:
             bounds = self._size(np.asarray(host.state.x))
-            carry = distribute(self.layout, self.mesh, bounds, host.state, host.scheme, host, params)
+            carry = distribute(self.layout, self.mesh, bounds, host.state, host.scheme, host, params, self.fields)
             out = self.program(carry)(carry, params, dt, n_steps, t_frame)
             status, code = (int(np.bitwise_or.reduce(np.atleast_1d(a))) for a in to_host((out.status, out.nbrs.code)))
             if not (status & StatusFlag.NEIGHBOR_OVERFLOW) or (status & FAILURE_MASK):
@@ -343,7 +351,7 @@ class SplitRun:
         blank = jax.tree_util.tree_map(np.asarray, blank)
         zero = np.zeros((), self.sim.dtype)
         out, _ = self._run(blank, params, zero, np.ones((), np.int32), zero)
-        _, _, host = collect(self.layout, out)
+        _, _, host = collect(self.layout, out, self.fields)
         return dataclasses.replace(host, step=np.zeros((), host.step.dtype))
 
     def drive(self, carry, params, dt, n_steps, targets, observers=()):
@@ -359,7 +367,7 @@ class SplitRun:
                 moved = to_host(out.nbrs.moved)
                 self.migrations += int(moved[:, 0].sum())
                 self.rebuilds += int(moved[0, 1])
-                _, _, carry = collect(self.layout, out)
+                _, _, carry = collect(self.layout, out, self.fields)
                 ok = (int(carry.status) & FAILURE_MASK) == 0
                 if not ok:
                     break

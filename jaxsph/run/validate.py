@@ -341,12 +341,18 @@ def ensure_folder(name: str, folder, what: str | None = None) -> None:
         raise ConfigError(f"{name}: {what} is not writable")
 
 
-def check_split(scene) -> None:
+def check_split(scene, differentiable: bool = False) -> None:
     """What a run split over devices (``simulate(..., mesh=...)``) does not take yet: open
-    boundaries, a scheme other than WCSPH's (ConfigError naming it)."""
+    boundaries, a scheme that is not ready for a mesh, and (``differentiable``, for
+    `rollout`) DFSPH's implicit derivative (ConfigError naming it)."""
     if scene.domain.zones:
         raise ConfigError(f"mesh: a run with open boundaries ({len(scene.domain.zones)} zones) runs on one device; "
                           "pass mesh=None")
-    if not str(scene.model.scheme).startswith("wcsph"):
+    from jaxsph.schemes import resolve
+
+    if not resolve(scene.model).mesh_ready:
         raise ConfigError(f"mesh: Model.scheme = {scene.model.scheme!r} runs on one device; the split run takes "
-                          "the WCSPH schemes")
+                          "the WCSPH schemes and DFSPH")
+    if differentiable and scene.model.scheme == "dfsph" and not scene.model.solver_iterations:
+        raise ConfigError("mesh: DFSPH's implicit derivative (Model.solver_iterations = 0) runs on one device; "
+                          "differentiate a split DFSPH rollout with Model.solver_iterations > 0 (unrolled)")

@@ -7,7 +7,12 @@ with a state of their own). It owns
   DFSPH's pressure, warm starts and solver counts; made by ``blank``;
 - its step, ``make_advance(model, sp, rows, neighbor_update)`` →
   ``advance(own, state, nbrs, params, dt) -> (state, own, nbrs)``, unchecked (the status
-  check around it is `integrators.make_step`'s);
+  check around it is `integrators.make_step`'s); a scheme that runs split over devices
+  (``mesh_ready``) also takes ``part=``, the device's `jaxsph.run.slab_part.Part` (its
+  reductions over the mesh and its halo refill, for values the scheme computes within a
+  step);
+- which fields of its state are per particle (``particle_fields``: their names, None for
+  every field), the others being of the whole run (counters, the last step's errors);
 - its right-hand side for `Simulation.rhs` and `Simulation.derivatives`;
 - its dt limit, ``limit(model, params, state, own)`` (a scalar);
 - the pressure it reports for a frame: ``frame(own)`` is what a frame keeps of its carry
@@ -49,6 +54,8 @@ class Scheme:
     pressure: Callable
     check: Callable | None = None
     summary: Callable | None = None
+    particle_fields: tuple | None = None
+    mesh_ready: bool = False
 
 
 def _registry() -> dict:

@@ -224,11 +224,17 @@ class _Operator:
         return jnp.where(self.fluid[:, None], -dt * a, 0.0)
 
 
-def _make_advance(model, sp, rows, update):
+def _make_advance(model, sp, rows, update, part=None):
+    """The step; ``part`` (a run split over devices, `jaxsph.run.slab_part.Part`): the values
+    the step computes for the halo rows from incomplete neighbourhoods (the solves' warm
+    starts and increments, the velocity after the non-pressure accelerations, which are
+    the owned rows' alone) are refilled from their owners, and the errors, the largest
+    acceleration and the worst particle are the mesh's."""
     kernel = get_kernel(model.kernel, model.dim)
     rhs = _rhs(model, sp, rows)
 
     def advance(own, s, nbrs, params, dt):
+        refill = (lambda a: a) if part is None else (lambda a: part.refill(a, nbrs))
         dtype = s.x.dtype
         h = params.h
         fluid = s.kind == FLUID
@@ -247,22 +253,28 @@ def _make_advance(model, sp, rows, update):
         fixed = model.solver_iterations
 
         def solved(which, v, warm, rows):
-            pb = Problem(v=v, warm=warm, op=op, rho=rho, dt=dt, params=params, rows=rows)
-            return iterate(Solve(which), pb, fixed) if fixed else converged(Solve(which), pb)
+            pb = Problem(v=v, warm=warm, op=op, rho=rho, dt=dt, params=params, rows=rows,
+                         halo=None if part is None else nbrs)
+            solve = Solve(which, part)
+            return iterate(solve, pb, fixed) if fixed else converged(solve, pb)
 
         def predicted(which, v, rows):
             pb = Problem(v=v, warm=jnp.zeros_like(rho), op=op, rho=rho, dt=dt, params=params, rows=rows)
             return Solve(which).residual(pb, v) > 0
 
-        warm = jnp.where(predicted(DIVERGENCE, s.v, crowded), params.warm_start * own.k_divergence, 0.0)
+        warm = refill(jnp.where(predicted(DIVERGENCE, s.v, crowded), params.warm_start * own.k_divergence, 0.0))
         v, k_div, div_err, div_it, _ = solved(DIVERGENCE, s.v, warm, crowded)
         acc = rhs(s.x, v, rho, s.m, s.kind, nbrs.idx, params).acc
-        v = jnp.where(fluid[:, None], v + dt * acc, s.v)
-        warm = jnp.where(predicted(DENSITY, v, fluid), start, 0.0)
+        v = refill(jnp.where(fluid[:, None], v + dt * acc, s.v))
+        warm = refill(jnp.where(predicted(DENSITY, v, fluid), start, 0.0))
         v, k, rho_err, rho_it, residual = solved(DENSITY, v, warm, fluid)
         # The largest acceleration of the step; at the first carry, that of the warm start.
         a_step = jnp.where(go, (v - s.v) / safe, acc + op.kick(warm, 1.0))
-        accel = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(a_step * a_step, axis=-1), 0.0)))
+        counted = fluid if part is None else fluid & part.owned(nbrs)
+        accel = jnp.sqrt(jnp.max(jnp.where(counted, jnp.sum(a_step * a_step, axis=-1), 0.0)))
+        worst = jnp.argmax(residual) if part is None else part.argmax(residual, nbrs)
+        if part is not None:
+            accel = part.largest(accel)
         x_new = sp.wrap(jnp.where(fluid[:, None], s.x + dt * v, s.x))
         nbrs = update(nbrs, x_new)
         taken = go.astype(jnp.int32)
@@ -274,7 +286,7 @@ def _make_advance(model, sp, rows, update):
             iteration_max=jnp.maximum(own.iteration_max, taken * counts),
             error_sum=own.error_sum + jnp.where(go, rho_err, 0.0).astype(dtype), solves=own.solves + taken,
             failed=go & (rho_err > params.solver_tolerance),
-            worst=jnp.argmax(residual).astype(jnp.int32), accel=accel.astype(dtype),
+            worst=worst.astype(jnp.int32), accel=accel.astype(dtype),
         )
         return s.replace(x=x_new, v=v, rho=rho), new_own, nbrs
 
@@ -282,4 +294,5 @@ def _make_advance(model, sp, rows, update):
 
 
 DFSPH = Scheme(name="dfsph", blank=_blank, make_advance=_make_advance, make_rhs=_rhs, limit=_limit, frame=_frame,
-               pressure=_pressure, check=_check, summary=_summary)
+               pressure=_pressure, check=_check, summary=_summary, particle_fields=("k", "k_divergence", "p"),
+               mesh_ready=True)

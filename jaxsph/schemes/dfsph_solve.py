@@ -33,7 +33,8 @@ DENSITY, DIVERGENCE = 0, 1
 @dataclasses.dataclass(frozen=True)
 class Problem:
     """One solve's inputs: the velocity it starts from, its warm start, the step's pair data,
-    the density at x_n, dt, the Params, and the rows it acts on (``[n]`` bool)."""
+    the density at x_n, dt, the Params, the rows it acts on (``[n]`` bool), and, split over
+    devices, the device's neighbour list (`jaxsph.run.slab_part.SlabList`; None on one)."""
 
     v: jax.Array
     warm: jax.Array
@@ -42,14 +43,17 @@ class Problem:
     dt: jax.Array
     params: object
     rows: jax.Array
+    halo: object = None
 
 
 @dataclasses.dataclass(frozen=True)
 class Solve:
     """Which of the two solves (`DENSITY` or `DIVERGENCE`): its residual, the factor of
-    s_i/D_i, the unit of its error and its tolerance."""
+    s_i/D_i, the unit of its error and its tolerance; ``part``: the device's
+    `jaxsph.run.slab_part.Part` of a run split over devices (None: one device)."""
 
     which: int
+    part: object = None
 
     def safe_dt(self, pb):
         return jnp.where(pb.dt > 0, pb.dt, 1.0)
@@ -80,21 +84,34 @@ class Solve:
 def iterate(solve, pb, fixed=0):
     """Jacobi iterations from the warm start (see the module docstring); ``fixed`` > 0:
     exactly that many iterations (`Model.solver_iterations`). Returns v, the solve's k (warm
-    start included), its error, its iterations and the clamped residual it left."""
-    op, params, dt = pb.op, pb.params, pb.dt
+    start included), its error, its iterations and the clamped residual it left.
+
+    Split over devices (``solve.part``), the warm start and each iteration's increment of k
+    are refilled on the halo rows from their owners before they kick (a halo of two support
+    radii then holds every value an owned row reads), and the error is the mean over the
+    mesh's owned fluid rows, so that every device iterates as often."""
+    op, params, dt, part = pb.op, pb.params, pb.dt, solve.part
     v = pb.v + op.kick(pb.warm, dt)
-    n_fluid = jnp.maximum(jnp.sum(op.fluid), 1).astype(v.dtype)
+    if part is None:
+        n_fluid = jnp.maximum(jnp.sum(op.fluid), 1).astype(v.dtype)
+    else:
+        owned = part.owned(pb.halo)
+        n_fluid = jnp.maximum(part.total(jnp.sum(op.fluid & owned)), 1).astype(v.dtype)
     omega, scale, unit, tolerance = params.relaxation, solve.scale(pb), solve.unit(pb), solve.tolerance(pb)
 
     def clamped(v):
         return jnp.maximum(solve.residual(pb, v), 0.0)
 
     def error(s):
-        return jnp.sum(s) * unit / n_fluid
+        if part is None:
+            return jnp.sum(s) * unit / n_fluid
+        return part.total(jnp.sum(jnp.where(owned, jax.lax.stop_gradient(s), 0.0))) * unit / n_fluid
 
     def iterate(c):
         v, k, it, s, _ = c
         dk = omega * scale * s * op.inv_d
+        if part is not None:
+            dk = part.refill(dk, pb.halo)
         v = v + op.kick(dk, dt)
         s = clamped(v)
         return v, k + dk, it + 1, s, error(s)

@@ -73,7 +73,9 @@ def _pressure(model, rho, kept, params):
 
 
 def _make_advance(leapfrog: bool):
-    def make_advance(model, sp, rows, update):
+    def make_advance(model, sp, rows, update, part=None):
+        # Split over devices, `Part.before` refills the halo with the whole state: nothing of
+        # the step needs the mesh.
         rhs = _rhs(model, sp, rows)
         shifting = model_terms(model).shifting
 
@@ -103,6 +105,6 @@ def _make_advance(leapfrog: bool):
 
 
 LEAPFROG = Scheme(name="wcsph_leapfrog", blank=_blank, make_advance=_make_advance(True), make_rhs=_rhs,
-                  limit=_limit, frame=_frame, pressure=_pressure)
+                  limit=_limit, frame=_frame, pressure=_pressure, mesh_ready=True)
 SYMPLECTIC_EULER = Scheme(name="wcsph_symplectic_euler", blank=_blank, make_advance=_make_advance(False),
-                          make_rhs=_rhs, limit=_limit, frame=_frame, pressure=_pressure)
+                          make_rhs=_rhs, limit=_limit, frame=_frame, pressure=_pressure, mesh_ready=True)
