@@ -16,6 +16,11 @@ run compared with the CPU, in one process of at most a few minutes.
 3. Against the CPU: the default Taylor–Green scene (nx = 32, 50 steps of a fixed dt) on the
    accelerator and on the host's CPU device of the same process; the largest velocity
    difference relative to the largest speed.
+4. Scaling over the devices (where there are several): the seed-physics Taylor–Green of
+   part 1 split over 1, 2, 4, ... devices (`simulate(..., mesh=d)`), weak (10⁶ particles per
+   device; the total grows with d) and strong (4·10⁶ in all): particle-steps/s, the
+   efficiency rate(d) / (d · rate(1)), the peak memory of the fullest device, and the
+   largest velocity difference from the run on one device.
 
 Writes DIR/device_check.json (atomically) with the device's name; prints one line per case.
 """
@@ -44,9 +49,9 @@ def _fixed_dt(scene):
     return scene.replace(params=scene.params.replace(dt=dt)), dt
 
 
-def _peak_bytes():
-    stats = jax.devices()[0].memory_stats() or {}
-    return stats.get("peak_bytes_in_use")
+def _peak_bytes(devices=1):
+    peaks = [(d.memory_stats() or {}).get("peak_bytes_in_use") for d in jax.devices()[:devices]]
+    return None if None in peaks else max(peaks)
 
 
 def throughput(dim, nx, n_steps):
@@ -78,6 +83,30 @@ def sweep_against_solo(members, nx, n_steps, solo=4):
     return dict(case="sweep_vectorized", members=members, nx=nx, steps=n_steps,
                 member_particle_steps_per_s=rate, solo_particle_steps_per_s=solo_rate,
                 max_velocity_difference=diff, ok=[s.ok for s in sw.status].count(True))
+
+
+def scaling(mode, size, counts, n_steps):
+    """Rows of the split Taylor–Green over ``counts`` devices: ``size`` particles per device
+    (``mode`` "weak") or in all ("strong")."""
+    rows, rate_one, v_one = [], None, None
+    for d in counts:
+        nx = int(round(np.sqrt(size * d if mode == "weak" else size)))
+        scene, dt = _fixed_dt(js.scenes.taylor_green(nx=nx, model=SEED_MODEL2, h_over_dx=2.0, dtype=np.float32))
+        t_end = dt * n_steps
+        cold = js.simulate(scene, t_end=t_end, n_frames=2, mesh=d, keep_frames=False)
+        warm = js.simulate(scene, t_end=t_end, n_frames=2, mesh=d, keep_frames=False)
+        n = scene.state.n
+        rate = warm.steps * n / warm.wall_time
+        v = np.asarray(warm.state.v)
+        if rate_one is None:
+            rate_one, v_one = rate, v
+        diff = float(np.max(np.abs(v - v_one))) if mode == "strong" else None
+        rows.append(dict(case=f"scaling_{mode}", devices=d, nx=nx, particles=n, steps=warm.steps,
+                         particle_steps_per_s=rate, efficiency=rate / (d * rate_one),
+                         wall_time_s=warm.wall_time, compile_time_s=cold.compile_time,
+                         peak_device_bytes=_peak_bytes(d), max_velocity_difference_from_one=diff,
+                         status=warm.status.message))
+    return rows
 
 
 def against_cpu(nx, n_steps):
@@ -126,6 +155,24 @@ def main(argv=None):
     print(f"sweep of {members}: {row['member_particle_steps_per_s'] / 1e6:.1f} M member-particle-steps/s against "
           f"{row['solo_particle_steps_per_s'] / 1e6:.1f} M solo; max |Δv| {row['max_velocity_difference']:.2e}",
           flush=True)
+    n_dev = len(jax.devices())
+    counts = [2 ** i for i in range(int(np.log2(n_dev)) + 1)]
+    if n_dev == 1:
+        report["cases"].append(dict(case="scaling", status="skipped: one device"))
+    for mode, size in (("weak", 2_500 if args.quick else 1_000_000), ("strong", 10_000 if args.quick else 4_000_000)):
+        if n_dev == 1:
+            break
+        try:
+            rows = scaling(mode, size, counts, 10 if args.quick else 50)
+        except Exception as err:  # out of device memory: record it
+            report["cases"].append(dict(case=f"scaling_{mode}", status=f"failed: {type(err).__name__}: "
+                                        f"{str(err).splitlines()[0][:200]}"))
+            continue
+        report["cases"].extend(rows)
+        for row in rows:
+            print(f"{mode} scaling, {row['devices']} devices: {row['particles']:,} particles, "
+                  f"{row['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s, efficiency {row['efficiency']:.2f}, "
+                  f"peak {row['peak_device_bytes']}", flush=True)
     row = against_cpu(16 if args.quick else 32, 10 if args.quick else 50)
     report["cases"].append(row)
     print(f"against the CPU: max |Δv|/max|v| {row['max_velocity_difference_over_max_speed']:.2e}", flush=True)

@@ -88,6 +88,8 @@ def test_sweep_errors(tgv_small):
 
 @pytest.mark.slow
 def test_sharded_sweep_equals_unsharded(tmp_path):
+    """Four members, one per fake device, and eight in vmapped groups of two per device:
+    each member as it runs alone (float64)."""
     script = textwrap.dedent("""
         import jax
         jax.config.update("jax_enable_x64", True)
@@ -96,10 +98,15 @@ def test_sharded_sweep_equals_unsharded(tmp_path):
         sc = js.scenes.taylor_green(nx=16, reynolds=100.0, h_over_dx=3.0, dtype=np.float64)
         sw = js.sweep(sc, t_end=0.02, n_frames=3, nu=[0.005, 0.01, 0.02, 0.04])
         assert len(sw.frames.x) == 4 and all(s.ok for s in sw.status)
+        # Eight members in vmapped groups of two, one group per device (the accelerator's way).
+        nus = np.geomspace(0.005, 0.04, 8)
+        grouped = js.sweep(sc, t_end=0.02, n_frames=3, nu=nus, vectorize=2)
+        assert all(s.ok for s in grouped.status)
         worst = 0.0
-        for i, nu in enumerate([0.005, 0.01, 0.02, 0.04]):
-            solo = js.simulate(sc.replace(params=sc.params.replace(nu=nu)), t_end=0.02, n_frames=3)
-            worst = max(worst, float(np.max(np.abs(sw.frames.v[i] - solo.frames.v))))
+        for result, values in ((sw, [0.005, 0.01, 0.02, 0.04]), (grouped, nus)):
+            for i, nu in enumerate(values):
+                solo = js.simulate(sc.replace(params=sc.params.replace(nu=nu)), t_end=0.02, n_frames=3)
+                worst = max(worst, float(np.max(np.abs(result.frames.v[i] - solo.frames.v))))
         print("MAXDIFF", worst)
     """)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")

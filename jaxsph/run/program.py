@@ -98,8 +98,11 @@ def _programs(model, terms, scheme, sp, rows, members, threshold_sq):
                          axis_name=MEMBERS)
     if members.mesh is not None:
         spec = PartitionSpec(AXIS)
+        # Unchecked replication: the vmapped group's psum over its own named axis inside
+        # shard_map trips the replication check (an assertion in `pvary`); every output is
+        # per device.
         local = jax.shard_map(local, mesh=members.mesh, in_specs=(spec, spec, spec, spec, PartitionSpec()),
-                              out_specs=spec)
+                              out_specs=spec, check_vma=False)
     return jit(local)
 
 
