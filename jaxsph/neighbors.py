@@ -176,7 +176,7 @@ class NeighborFn:
         self._cell_list_fns: dict = {}
 
     @property
-    def sized_by_need(self) -> bool:
+    def allocates_at_least(self) -> bool:
         """Whether `allocate` takes ``at_least`` (the cell build; jax-md's takes only
         ``extra_capacity``)."""
         return isinstance(self._fns, CellNeighborFns)
@@ -184,7 +184,7 @@ class NeighborFn:
     def allocate(self, x_box, extra_capacity: int = 0, at_least: tuple[int, int] = (0, 0)):
         """A new list for positions ``x_box`` (on the host; not under `jit`); with the cell
         build its row and cell capacities are at least ``at_least`` (row, cell)."""
-        if not self.sized_by_need:
+        if not self.allocates_at_least:
             x_box = jnp.asarray(x_box)  # jax-md's build takes device arrays
             with _jax_md_build():
                 nbrs = self._fns.allocate(x_box, extra_capacity=extra_capacity)
@@ -198,7 +198,7 @@ class NeighborFn:
 
     def update(self, x_box, nbrs):
         """jax-md's update: the skin check and, where needed, a rebuild (traceable)."""
-        if self.sized_by_need:
+        if self.allocates_at_least:
             return self._fns.update(x_box, nbrs)
         with _jax_md_build():
             return self._fns.update(x_box, nbrs)
@@ -237,10 +237,10 @@ def make_neighbor_fn(sp: Space, r_cutoff: float, skin: float, capacity_multiplie
     ))
 
 
-def allocate(nfn: NeighborFn, sp: Space, x, extra_capacity: int = 0, at_least: tuple[int, int] = (0, 0)):
+def allocate(neighbor_fn: NeighborFn, sp: Space, x, extra_capacity: int = 0, at_least: tuple[int, int] = (0, 0)):
     """Allocate a neighbour list for positions ``x`` (user coordinates) on the host (row and
     cell capacities at least ``at_least`` with the cell build)."""
-    return nfn.allocate(to_box(sp, np.asarray(x)), extra_capacity=extra_capacity, at_least=at_least)
+    return neighbor_fn.allocate(to_box(sp, np.asarray(x)), extra_capacity=extra_capacity, at_least=at_least)
 
 
 def to_box(sp: Space, x):

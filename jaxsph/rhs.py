@@ -191,14 +191,14 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
             pairs, f_ab, w_ab = jax.lax.optimization_barrier((pairs, f_ab, w_ab))
             return PairData(pairs, pairs.dx * f_ab, f_ab, w_ab)
 
-        everyone = pair_data(idx) if tile is None else None
+        all_pairs = pair_data(idx) if tile is None else None
 
         def over_rows(fn, span):
             """``fn(data)`` on the `PairData` of the rows ``span`` = (start, stop): one call on
             the rows of the whole list's data, or one per tile (the last tile ends at stop)."""
             lo, hi = span
             if tile is None:
-                return fn(everyone if (lo, hi) == (0, n) else everyone.rows(lo, hi))
+                return fn(all_pairs if (lo, hi) == (0, n) else all_pairs.rows(lo, hi))
             size = min(tile, hi - lo)
             count = -(-(hi - lo) // size)
             starts = jnp.minimum(lo + size * jnp.arange(count, dtype=jnp.int32), hi - size)
@@ -219,12 +219,12 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
         force_rows = fluid_rows or every_row
         accelerated = moving_rows or force_rows
         # Particles move with the transport velocity when the model has one.
-        ctx = Context(model=model, params=params, kernel=kernel, all=everyone, block=everyone, x=x, v=v, m=m,
+        ctx = Context(model=model, params=params, kernel=kernel, all=all_pairs, block=all_pairs, x=x, v=v, m=m,
                       kind=kind, rho=rho, v_move=v if v_transport is None else v_transport)
 
         def on(data):
             """The context of a span's data: its rows are the block; the tiles are also `all`."""
-            return ctx.replace(block=data, all=everyone if tile is None else data)
+            return ctx.replace(block=data, all=all_pairs if tile is None else data)
 
         if terms.density.summation is not None:
             with jax.named_scope(f"density_{model.density}"):
@@ -259,9 +259,9 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
             # Walls extrapolate from the open boundaries' buffers as from the fluid.
             kind_w = jnp.where(buffer_mask(kind), FLUID, kind) if open_domain else kind
             with jax.named_scope(f"walls_{model.walls}"):
-                wv = over_rows(lambda d: wall_rows_values(model, d.pairs, d.w, kind_w, rho, p, v, params,
-                                                          terms.walls.ghost_velocity, equation), span)
-            rho, p, v_visc = place(wv.rho, span, rho), place(wv.p, span, p), place(wv.v_viscous, span, v)
+                ghost = over_rows(lambda d: wall_rows_values(model, d.pairs, d.w, kind_w, rho, p, v, params,
+                                                             terms.walls.ghost_velocity, equation), span)
+            rho, p, v_visc = place(ghost.rho, span, rho), place(ghost.p, span, p), place(ghost.v_viscous, span, v)
         ctx = ctx.replace(rho=rho, p=p, v_viscous=v_visc)
         if terms.viscosity is not None and terms.viscosity.prepare is not None:
             with jax.named_scope(f"viscosity_{model.viscosity}"):

@@ -245,9 +245,9 @@ def test_allocation_on_the_host_compiles_nothing():
     h = 2.1 * dx  # a cut-off no other test allocates for
     sp = make_space(domain, 1.3 * h, np.float32)
     x = _cloud(np.asarray(domain.lower), np.asarray(domain.upper), dx, seed=11).astype(np.float32)
-    nfn = make_neighbor_fn(sp, h, 0.3 * h, 1.25, "cells")
+    neighbor_fn = make_neighbor_fn(sp, h, 0.3 * h, 1.25, "cells")
     with CompileTimer() as timer:
-        nbrs = js.neighbors.allocate(nfn, sp, x)
+        nbrs = js.neighbors.allocate(neighbor_fn, sp, x)
     assert timer.count == 0
     assert nbrs.idx.shape[0] == len(x) and not bool(nbrs.did_buffer_overflow)
 
@@ -292,10 +292,10 @@ def test_a_list_allocated_on_a_lattice_holds_the_disordered_flow():
     disordered = np.mod(lattice + np.random.default_rng(0).uniform(-0.3, 0.3, lattice.shape) * dx, 1.0)
     far = 0.5  # a reference half a box away: the update rebuilds
     for build, overflows in (("jax_md", True), ("cells", False)):
-        nfn = make_neighbor_fn(sp, h, skin, 1.25, build)
-        nbrs = nfn.allocate(to_box(sp, jnp.asarray(lattice)))
+        neighbor_fn = make_neighbor_fn(sp, h, skin, 1.25, build)
+        nbrs = neighbor_fn.allocate(to_box(sp, jnp.asarray(lattice)))
         assert not bool(nbrs.did_buffer_overflow)
-        moved = nfn.update(to_box(sp, jnp.asarray(disordered)),
+        moved = neighbor_fn.update(to_box(sp, jnp.asarray(disordered)),
                            dataclasses.replace(nbrs, reference_position=nbrs.reference_position + far))
         assert bool(moved.did_buffer_overflow) == overflows, build
     exact, _ = _brute_force(np.asarray(to_box(sp, jnp.asarray(disordered))), sp.box, np.ones(2, bool), h + skin)
@@ -308,13 +308,13 @@ def _tank_list(build="cells"):
     h, skin = 2 * dx, 0.8 * dx
     x = _cloud([0.2, 0.2], [0.8, 0.8], dx, seed=3, jitter=0.1)
     sp = make_space(domain, h + skin, np.float64)
-    nfn = make_neighbor_fn(sp, h, skin, 1.25, build)
-    return sp, nfn, jnp.asarray(x), nfn.allocate(to_box(sp, jnp.asarray(x)))
+    neighbor_fn = make_neighbor_fn(sp, h, skin, 1.25, build)
+    return sp, neighbor_fn, jnp.asarray(x), neighbor_fn.allocate(to_box(sp, jnp.asarray(x)))
 
 
 def test_update_keeps_the_list_within_half_the_skin_and_rebuilds_beyond_it():
-    sp, nfn, x, nbrs = _tank_list()
-    update = jax.jit(lambda nb, x: nfn.update(to_box(sp, x), nb))
+    sp, neighbor_fn, x, nbrs = _tank_list()
+    update = jax.jit(lambda nb, x: neighbor_fn.update(to_box(sp, x), nb))
     skin = 0.8 / 30
     small = update(nbrs, x.at[0, 0].add(0.45 * skin))
     assert np.array_equal(small.idx, nbrs.idx)
@@ -328,17 +328,17 @@ def test_update_keeps_the_list_within_half_the_skin_and_rebuilds_beyond_it():
 
 @pytest.mark.parametrize("squeeze,what", [(0.7, "rows"), (0.35, "cells")])
 def test_a_crowded_update_says_it_overflowed_and_a_larger_allocation_holds(squeeze, what):
-    sp, nfn, x, nbrs = _tank_list()
+    sp, neighbor_fn, x, nbrs = _tank_list()
     centre = jnp.mean(x, axis=0)
     crowded = centre + squeeze * (x - centre)
     # Move the reference half a box away, so that the update rebuilds.
     far = dataclasses.replace(nbrs, reference_position=nbrs.reference_position + 0.5)
-    out = nfn.update(to_box(sp, crowded), far)
+    out = neighbor_fn.update(to_box(sp, crowded), far)
     code = int(out.error.code)
     bit = {"rows": partition.PartitionErrorCode.NEIGHBOR_LIST_OVERFLOW,
            "cells": partition.PartitionErrorCode.CELL_LIST_OVERFLOW}[what]
     assert bool(out.did_buffer_overflow) and code & int(bit)
-    grown = nfn.allocate(to_box(sp, crowded))
+    grown = neighbor_fn.allocate(to_box(sp, crowded))
     assert not bool(grown.did_buffer_overflow)
     exact, _ = _brute_force(np.asarray(to_box(sp, crowded)), sp.box, np.zeros(2, bool), 2 / 30 + 0.8 / 30)
     assert _pairs(grown.idx, x.shape[0]) == exact

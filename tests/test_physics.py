@@ -23,9 +23,9 @@ def _periodic_lattice(nx, h_over_dx, kernel, jitter=0.0, seed=0):
     h = h_over_dx * dx
     domain = js.Domain((0.0, 0.0), (1.0, 1.0), (True, True))
     sp = make_space(domain, 1.25 * h, np.float64)
-    nfn = make_neighbor_fn(sp, h, 0.25 * h, 1.5)
+    neighbor_fn = make_neighbor_fn(sp, h, 0.25 * h, 1.5)
     xj = jnp.asarray(x)
-    nbrs = nfn.allocate(to_box(sp, xj))
+    nbrs = neighbor_fn.allocate(to_box(sp, xj))
     return xj, nbrs.idx, h, sp, dx
 
 

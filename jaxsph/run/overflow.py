@@ -30,10 +30,10 @@ def recover(sim, starts: list[Carry], stopped: list[Carry], n_steps: list, pendi
     """The carries, step counts and pending flags a frame interval goes on with after an
     overflow: ``starts`` are the groups' carries at the interval's start, ``stopped`` what
     their chunks returned, ``n_steps`` their step bounds (see the module docstring)."""
-    if sim.members is None and sim.neighbor_fn.sized_by_need:
+    if sim.members is None and sim.neighbor_fn.allocates_at_least:
         left = [n - (c.step - s.step) for n, c, s in zip(n_steps, stopped, starts)]
         return resume(sim, stopped), left, pending
-    if sim.members is not None and sim.neighbor_fn.sized_by_need:
+    if sim.members is not None and sim.neighbor_fn.allocates_at_least:
         return resume_groups(sim, starts, stopped, n_steps)
     return regrow(sim, starts), n_steps, pending
 
@@ -70,7 +70,7 @@ def rebuilt(sim, carries: list[Carry], rows: int, cells: int) -> list[Carry]:
     x0 = carries[0].state.x[0]
     half_box = 0.5 * np.asarray(sim.space.box, dtype=x0.dtype)
     while True:
-        if sim.neighbor_fn.sized_by_need:
+        if sim.neighbor_fn.allocates_at_least:
             template = sim.allocate(x0, at_least=(rows, cells))
         else:
             template = sim.allocate(x0)

@@ -20,7 +20,7 @@
 
 Caches (bounded, all here or with the object they serve):
 - compiled chunk loops, keyed by the Model, its registry entries and scheme entry, the
-  space, the row blocks and the member grouping: `_programs`, 32 entries;
+  space, the row blocks and the member grouping: `_chunk_program`, 32 entries;
 - compiled frame-pressure calls of a scheme, keyed by the Model and the scheme entry:
   `_pressure_program`, 16 entries;
 - compiled rebuilds of a sweep's lists after an overflow, keyed by the space:
@@ -57,7 +57,7 @@ __all__ = ["Simulation", "make_simulation"]
 
 
 @functools.lru_cache(maxsize=32)
-def _programs(model, terms, scheme, sp, rows, members, threshold_sq):
+def _chunk_program(model, terms, scheme, sp, rows, members, threshold_sq):
     """The compiled chunk loop of one run (``members`` None) or of one group of members.
 
     ``terms`` and ``scheme`` (the Model's registry entries) are part of the key, so that
@@ -138,9 +138,9 @@ class Simulation:
 
     @property
     def chunk(self):
-        """The compiled chunk loop (`make_chunk`) of this scene, from the `_programs` cache."""
+        """The compiled chunk loop (`make_chunk`) of this scene, from the `_chunk_program` cache."""
         threshold_sq = (0.5 * self.neighbors.skin * self.h) ** 2 if self.members else None
-        return _programs(self.model, model_terms(self.model), self.scheme, self.space, self.rows, self.members,
+        return _chunk_program(self.model, model_terms(self.model), self.scheme, self.space, self.rows, self.members,
                          threshold_sq)
 
     @property
@@ -248,8 +248,8 @@ def make_simulation(scene, neighbors: NeighborConfig | None = None, *, members: 
     dtype = np.dtype(np.asarray(scene.state.x).dtype)
     h = float(np.asarray(scene.params.h).reshape(-1)[0])
     sp = make_space(scene.domain, h * (1 + neighbors.skin), dtype)
-    nfn = make_neighbor_fn(sp, h, neighbors.skin * h, neighbors.capacity_multiplier, neighbors.build)
-    return Simulation(model=scene.model, space=sp, neighbor_fn=nfn, neighbors=neighbors,
+    neighbor_fn = make_neighbor_fn(sp, h, neighbors.skin * h, neighbors.capacity_multiplier, neighbors.build)
+    return Simulation(model=scene.model, space=sp, neighbor_fn=neighbor_fn, neighbors=neighbors,
                       # Kinds change at open boundaries: no row is known to stay fluid or wall.
                       rows=None if scene.domain.zones else row_blocks(scene.model, scene.state.kind), dtype=dtype,
                       members=members, h=h)

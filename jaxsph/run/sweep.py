@@ -292,8 +292,8 @@ def _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, 
     rows = np.asarray(kept + [kept[-1]] * (size - len(kept)))
     groups = []
     for g0 in range(0, size, group):
-        pg = members.shard(_take(host_batch, rows[g0:g0 + group]))
-        groups.append(Group(sim.init(state0, pg, nbrs0), pg, None, None))
+        group_params = members.shard(_take(host_batch, rows[g0:g0 + group]))
+        groups.append(Group(sim.init(state0, group_params, nbrs0), group_params, None, None))
     limits = np.concatenate([np.atleast_1d(a) for a in to_host([g.carry.limit for g in groups])])
     plan = plan_steps(scene.model, np.asarray(batch.dt, float)[rows], limits, t_end, n_frames, max_steps)
     dt, n_sub = plan.dt, plan.n_steps
