@@ -10,6 +10,8 @@ import subprocess
 import sys
 import textwrap
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -108,6 +110,9 @@ def test_a_split_rollout_refuses_what_the_split_run_does_not_take():
         js.rollout(js.scenes.dam_break(dx=1 / 10, scheme="dfsph"), n_steps=2, mesh=1)
     with pytest.raises(js.ConfigError, match="mesh: must be a jax.sharding.Mesh or a device count"):
         js.rollout(js.scenes.taylor_green(nx=16), n_steps=2, mesh="two")
+    tg = js.scenes.taylor_green(nx=16)
+    with pytest.raises(js.ConfigError, match="mesh: a rollout split over devices cannot run under jax.vmap"):
+        jax.vmap(lambda nu: js.rollout(tg, tg.params.replace(nu=nu), n_steps=2, mesh=1).x)(jnp.asarray([0.01, 0.02]))
 
 
 def test_a_rollout_on_a_mesh_of_one_device_is_the_rollout(tgv_small):

@@ -354,6 +354,9 @@ def rollout(
         raise ConfigError(f"capacity_factor: must be a number in [1, 100], got {capacity_factor!r}")
     if mesh is not None:
         check_split(scene, differentiable=True)
+        if any(type(leaf).__name__ == "BatchTracer" for leaf in jax.tree_util.tree_leaves((params, state))):
+            raise ConfigError("mesh: a rollout split over devices cannot run under jax.vmap (XLA:CPU crashes on the "
+                              "batched shard_map); run the members in a loop, or sweep them on one device each")
     if validate:
         check_scene(scene, neighbors=neighbors)
         if params is not None and not _traced(params):
