@@ -5,6 +5,7 @@ allocation relies on implicit rank promotion; `test_physics.test_strict_promotio
 library's own right-hand side and step under strict promotion instead.
 """
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -24,6 +25,35 @@ import jaxsph as js
 def tgv_small():
     """A coarse Taylor–Green scene (nx = 16, float64) shared by the runner tests."""
     return js.scenes.taylor_green(nx=16, reynolds=100.0, h_over_dx=3.0, dtype=np.float64)
+
+
+@pytest.fixture(scope="session")
+def tg_tiny():
+    """The smallest Taylor–Green scene (nx = 8, h = 2·dx, float32) for checks of the input."""
+    return js.scenes.taylor_green(nx=8, reynolds=100.0, h_over_dx=2.0)
+
+
+NEIGHBORS = js.NeighborConfig(skin=0.25, capacity_multiplier=1.5)
+"""A list with a wider skin and more head-room than the default, for tests whose particles
+move far between rebuilds."""
+
+
+def rhs_at_start(scene, model=None, params=None):
+    """The right-hand side of ``model`` (default the scene's) at the scene's initial state,
+    every row evaluated."""
+    sim = js.make_simulation(scene if model is None else scene.replace(model=model))
+    return dataclasses.replace(sim, rows=None).derivatives(scene.state, params or scene.params)
+
+
+def term_acceleration(scene, neighbors=None, **off):
+    """The acceleration of a term alone at the scene's initial state: that of the scene's
+    Model less that of the Model with the options ``off`` (``viscosity="none"``, ...),
+    on one list."""
+    sim = js.make_simulation(scene, neighbors)
+    bare = js.make_simulation(scene.replace(model=scene.model.replace(**off)), neighbors)
+    nbrs = sim.allocate(scene.state.x)
+    state, params = scene.state, scene.params
+    return np.asarray(sim.derivatives(state, params, nbrs).acc - bare.derivatives(state, params, nbrs).acc)
 
 
 def dtype_tol(dtype):

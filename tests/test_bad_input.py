@@ -14,8 +14,8 @@ from jaxsph.cli import main as cli_main
 
 
 @pytest.fixture(scope="module")
-def tg():
-    return js.scenes.taylor_green(nx=8, reynolds=100.0, h_over_dx=2.0)
+def tg(tg_tiny):
+    return tg_tiny
 
 
 def _params(scene, **changes):

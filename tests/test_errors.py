@@ -7,8 +7,8 @@ import jaxsph as js
 
 
 @pytest.fixture(scope="module")
-def scene():
-    return js.scenes.taylor_green(nx=8, reynolds=100.0, h_over_dx=2.0)
+def scene(tg_tiny):
+    return tg_tiny
 
 
 def _with_state(scene, **changes):

@@ -10,9 +10,9 @@ import pytest
 import jaxsph as js
 from jaxsph.neighbors import make_neighbor_fn, make_space, pair_geometry, to_box
 from jaxsph.scenes import lattice
+from conftest import NEIGHBORS, term_acceleration
 
 # The neighbour settings of the tests that evaluate a scene's right-hand side.
-NEIGHBORS = js.NeighborConfig(skin=0.25, capacity_multiplier=1.5)
 
 
 def _periodic_lattice(nx, h_over_dx, kernel, jitter=0.0, seed=0):
@@ -103,14 +103,8 @@ def test_laminar_viscosity_approximates_nu_laplacian(viscosity):
     # On the Taylor–Green field ∇²v = −8π² v.
     sc = js.scenes.taylor_green(nx=50, reynolds=100.0, dtype=np.float64,
                                 model=js.Model(kernel="wendland_c2", viscosity=viscosity))
-    s, params = sc.state, sc.params
-    sim = js.make_simulation(sc, NEIGHBORS)
-    bare = js.make_simulation(sc.replace(model=sc.model.replace(viscosity="none")), NEIGHBORS)
-    nbrs = sim.allocate(jnp.asarray(s.x))
-    with_visc = sim.derivatives(s, params, nbrs).acc
-    without = bare.derivatives(s, params, nbrs).acc
-    exact = -8 * math.pi**2 * params.nu * np.asarray(s.v)
-    err = np.linalg.norm(np.asarray(with_visc - without) - exact) / np.linalg.norm(exact)
+    exact = -8 * math.pi**2 * sc.params.nu * np.asarray(sc.state.v)
+    err = np.linalg.norm(term_acceleration(sc, NEIGHBORS, viscosity="none") - exact) / np.linalg.norm(exact)
     assert err < 0.08
 
 

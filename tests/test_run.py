@@ -12,9 +12,9 @@ import pytest
 import jaxsph as js
 from jaxsph._jax_md import partition
 from jaxsph.run.driver import Group, drive
+from conftest import NEIGHBORS
 
 # The neighbour settings of the runner tests that build a simulation by hand.
-NEIGHBORS = js.NeighborConfig(skin=0.25, capacity_multiplier=1.5)
 
 
 def _ke(v):

@@ -1,7 +1,6 @@
 """The scheme's robustness: stabilisation apart from physical viscosity, δ⁺-SPH shifting,
 walls that never pull, one mass per particle, and the low-noise Taylor–Green run."""
 
-import dataclasses
 
 import jax.numpy as jnp
 import numpy as np
@@ -11,12 +10,7 @@ import jaxsph as js
 from jaxsph import density as density_lib
 from jaxsph.kernels import get_kernel
 from jaxsph.scenes.taylor_green import taylor_green_velocity
-
-
-def _rhs(scene, model, params=None):
-    """The right-hand side of ``model`` at the scene's initial state, every row evaluated."""
-    sim = js.make_simulation(scene.replace(model=model))
-    return dataclasses.replace(sim, rows=None).derivatives(scene.state, params or scene.params)
+from conftest import rhs_at_start
 
 
 # ----------------------------------------------------------------------------- stabilisation
@@ -31,10 +25,10 @@ def test_artificial_viscosity_adds_to_the_physical_one():
     scene = scene.replace(state=scene.state.replace(v=v))
     params = scene.params.replace(nu=1e-2, alpha=0.1)
     base = scene.model.replace(viscosity="none", artificial_viscosity="none")
-    none = np.asarray(_rhs(scene, base, params).acc)
-    morris = np.asarray(_rhs(scene, base.replace(viscosity="morris"), params).acc) - none
-    monaghan = np.asarray(_rhs(scene, base.replace(artificial_viscosity="monaghan"), params).acc) - none
-    both = np.asarray(_rhs(scene, base.replace(viscosity="morris", artificial_viscosity="monaghan"), params).acc)
+    none = np.asarray(rhs_at_start(scene, base, params).acc)
+    morris = np.asarray(rhs_at_start(scene, base.replace(viscosity="morris"), params).acc) - none
+    monaghan = np.asarray(rhs_at_start(scene, base.replace(artificial_viscosity="monaghan"), params).acc) - none
+    both = np.asarray(rhs_at_start(scene, base.replace(viscosity="morris", artificial_viscosity="monaghan"), params).acc)
     assert np.abs(morris).max() > 1e-3 and np.abs(monaghan).max() > 1e-3
     np.testing.assert_allclose(both, none + morris + monaghan, rtol=1e-10, atol=1e-10)
 

@@ -10,6 +10,7 @@ import pytest
 
 import jaxsph as js
 from jaxsph.timestep import stable_dt
+from conftest import term_acceleration
 
 
 def _start(scene):
@@ -20,11 +21,7 @@ def _start(scene):
 
 def _surface_acc(model, scene):
     """Acceleration of the surface-tension term alone (the state is at rest and at ρ0)."""
-    sim = js.make_simulation(scene.replace(model=model))
-    bare = js.make_simulation(scene.replace(model=model.replace(surface_tension="none")))
-    nbrs = sim.allocate(scene.state.x)
-    acc = sim.derivatives(scene.state, scene.params, nbrs).acc - bare.derivatives(scene.state, scene.params, nbrs).acc
-    return np.asarray(acc), np.asarray(scene.state.x)
+    return term_acceleration(scene.replace(model=model), surface_tension="none"), np.asarray(scene.state.x)
 
 
 @pytest.mark.parametrize("name", ["csf", "cohesion"])

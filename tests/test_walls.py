@@ -17,6 +17,7 @@ from jaxsph.model import kind_block
 from jaxsph.scenes import read_table
 
 from _experiments import load_experiment
+from conftest import rhs_at_start
 
 
 def _fluid_inside(res, scene):
@@ -25,12 +26,6 @@ def _fluid_inside(res, scene):
     lower, upper = np.asarray(scene.domain.lower), np.asarray(scene.domain.upper)
     closed = ~np.asarray(scene.domain.periodic)
     return bool(np.all(((x >= lower) & (x <= upper)) | ~closed))
-
-
-def _rhs_at_start(scene):
-    """The right-hand side at the scene's initial state (every row evaluated)."""
-    sim = js.make_simulation(scene)
-    return dataclasses.replace(sim, rows=None).derivatives(scene.state, scene.params)
 
 
 # ----------------------------------------------------------------------------- series solutions
@@ -85,7 +80,7 @@ def test_channel_stays_between_walls(channel):
 def test_wall_pressure_extrapolates_hydrostatics():
     """Adami's wall pressure below the floor of water at rest is ρ0 g (H − y) (y < 0)."""
     scene = js.scenes.hydrostatic_tank(nx=20, dtype=np.float64)
-    der = _rhs_at_start(scene)
+    der = rhs_at_start(scene)
     x, kind = np.asarray(scene.state.x), np.asarray(scene.state.kind)
     floor = (kind == js.WALL) & (x[:, 0] > 0.2) & (x[:, 0] < 0.8)
     # Only wall particles within the support of some fluid particle take part.
