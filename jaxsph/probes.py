@@ -125,7 +125,7 @@ def rollout_body_force(scene, body, n_steps: int, neighbors=None):
     list of the scene's start updated under the trace (jax-md's skin check and rebuild)."""
     from jaxsph.integrators import update_neighbors
     from jaxsph.run.program import make_simulation
-    from jaxsph.run.simulate import rollout
+    from jaxsph.run.rollout import rollout
 
     sim = make_simulation(scene, neighbors)
     state, _ = sim.prepare(scene.state, scene.params)

@@ -34,7 +34,7 @@ _CHILD = textwrap.dedent('''
             super().__init__(*args, **kwargs)
             made.append(self)
 
-    sys.modules["jaxsph.run.simulate"].SplitRollout = Recording
+    sys.modules["jaxsph.run.rollout"].SplitRollout = Recording
 
     # The a/25 dam break with the fluid set moving along the split axis at 1 m/s, and a
     # random velocity of 5 cm/s on top: no pair starts at the artificial viscosity's switch

@@ -10,7 +10,8 @@
                    status) with observers (frame store, progress bar)
     checkpoint.py  checkpoint files of simulate, from the carry's own pytree
     timing.py      compile-time accounting
-    simulate.py    simulate (host loop) and rollout (pure, differentiable)
+    simulate.py    simulate (the host loop's front door)
+    rollout.py     rollout (pure, differentiable)
     slabs.py       one run split over devices, the host side (mesh, bounds, layout, frame loop)
     slab_part.py   its device side (rows, halos, migration, the mesh's reductions)
     slab_program.py  its compiled step and chunk loop under shard_map
@@ -21,7 +22,8 @@
 from jaxsph.neighbors import NeighborConfig
 from jaxsph.run.members import Members
 from jaxsph.run.program import Simulation, make_simulation
-from jaxsph.run.simulate import rollout, simulate
+from jaxsph.run.rollout import rollout
+from jaxsph.run.simulate import simulate
 from jaxsph.run.sweep import member_params, sweep
 from jaxsph.run.validate import validate
 
