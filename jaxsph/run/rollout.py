@@ -105,7 +105,7 @@ def rollout(
     with jax.ensure_compile_time_eval():
         sim = make_simulation(scene, dataclasses.replace(neighbors, capacity_multiplier=capacity_factor))
         host_state, host_params = sim.prepare(scene.state, scene.params)
-        nbrs = sim.allocate(host_state.x)
+        nbrs = sim.allocate(host_state.x) if mesh is None else None  # a split run sizes its own lists
     params = host_params if params is None else params
     params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype=sim.dtype), params)
     if state is None:

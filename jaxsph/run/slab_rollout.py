@@ -45,8 +45,8 @@ class SplitRollout:
         with jax.ensure_compile_time_eval():
             run = SplitRun(scene, sim, mesh)
             x = np.asarray(scene.state.x)
-            self.index = row_index(run.layout, run._bounds(x), x)
             self.bounds = run._bounds(x)
+            self.index = row_index(run.layout, self.bounds, x)
         self.sim, self.mesh, self.layout = sim, run.mesh, run.layout
         self.step = split_step(sim.model, sim.space, self.layout)
 
