@@ -180,14 +180,19 @@ class Part:
         return who[jnp.argmax(best)]
 
     def refill(self, a, nbrs):
-        """``a`` ``[rows, ...]`` with its halo rows refilled from their owners' rows (one
-        `ppermute` each way), for a value a scheme computes within a step."""
-        lay = self.layout
-        if lay.devices == 1:
-            return a
-        below = self._send(jnp.take(a, nbrs.send[1], axis=0, mode="fill", fill_value=0), +1)
-        above = self._send(jnp.take(a, nbrs.send[0], axis=0, mode="fill", fill_value=0), -1)
-        return jnp.concatenate([a[:lay.owned], below, above])
+        """``a`` ``[rows, ...]`` with its halo rows refilled from their owners' rows, for a
+        value a scheme computes within a step."""
+        return a if self.layout.devices == 1 else self._from_owners(a, nbrs.send)
+
+    def _from_owners(self, tree, send):
+        """Every array of ``tree`` with its halo rows taken from their owners (one `ppermute`
+        each way): the rows below from the lower neighbour's upper send list, the rows above
+        from the upper neighbour's lower one; a row sent by nobody is zeros."""
+        below = self._send(self._take(tree, send[1]), +1)
+        above = self._send(self._take(tree, send[0]), -1)
+        return jax.tree_util.tree_map(
+            lambda a, b, c: jnp.concatenate([a[:self.layout.owned], b.astype(a.dtype), c.astype(a.dtype)]),
+            tree, below, above)
 
     def first(self, mask, nbrs):
         gid = jnp.where(mask & self.owned(nbrs), nbrs.gid, self.size)
@@ -292,17 +297,13 @@ class Part:
         return send, code
 
     def _exchange(self, particles, send, params):
-        """The halo rows refilled from their owners: the rows below from the lower neighbour's
-        upper send list, the rows above from the upper neighbour's lower one."""
-        lay = self.layout
-        n = particles[2].shape[0]
-        below = self._send(self._encoded(particles, send[1]), +1)
-        above = self._send(self._encoded(particles, send[0]), -1)
-        halo = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), below, above)
-        halo = (halo[0], halo[1], halo[2] - 1)
-        particles = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[:lay.owned], b.astype(a.dtype)]),
-                                           particles, halo)
-        return self._emptied(particles, (jnp.arange(n) >= lay.owned) & (particles[2] < 0), params)
+        """The halo rows refilled from their owners (`_from_owners`), with gid + 1 in transit
+        so that a halo row sent by nobody is empty."""
+        state, own, gid = particles
+        state, own, code = self._from_owners((state, own, gid + 1), send)
+        particles = (state, own, code - 1)
+        halo = jnp.arange(gid.shape[0]) >= self.layout.owned
+        return self._emptied(particles, halo & (particles[2] < 0), params)
 
     def _local_frame(self, x, bounds):
         """Positions in the device's neighbour box (the slab and its halos)."""
