@@ -129,19 +129,21 @@ class PairVec:
         return jnp.stack(slot_sums(*self.parts), axis=-1)
 
 
-def slot_sums(*arrays) -> tuple:
+def slot_sums(*arrays, together: bool = False) -> tuple:
     """The sums over the slots (axis 1) of arrays broadcast to one ``[rows, k]`` shape; three
-    or more as one reduction with an output per array.
+    or more (or, with ``together``, any number) as one reduction with an output per array.
 
     XLA:CPU splits a reduction over more than 32 slots into a windowed partial sum and a
     final one (its tree-reduction rewrite) and stores the array being reduced in between; a
     reduction with several outputs is left whole, and the per-slot work that feeds it
     (gathers, kernel values, products) runs in the reduction's own loop. That is faster for
     three or more sums of one pass (a 3D vector, the δ⁺ shift's eight) and slower for one
-    or two, which are summed apart (docs/architecture.md, Pair arrays).
+    or two of a force pass, which are summed apart (docs/architecture.md, Pair arrays); the
+    two sums of a gathered scalar times a 2D vector (DFSPH's pressure kick) are faster
+    together.
     """
     shape = jnp.broadcast_shapes(*(jnp.shape(a) for a in arrays))
-    if len(arrays) < VARIADIC_SUMS:
+    if len(arrays) < VARIADIC_SUMS and not together:
         return tuple(jnp.sum(jnp.broadcast_to(a, shape), axis=1) for a in arrays)
     dtype = jnp.result_type(*arrays)
     operands = tuple(jnp.broadcast_to(jnp.asarray(a, dtype), shape) for a in arrays)

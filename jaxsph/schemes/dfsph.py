@@ -63,7 +63,7 @@ from jaxsph import eos as eos_lib
 from jaxsph.density import density_summation
 from jaxsph.kernels import get_kernel
 from jaxsph.kinds import FLUID, WALL
-from jaxsph.neighbors import gather, gather_vector, pair_geometry
+from jaxsph.neighbors import gather, gather_vector, pair_geometry, slot_sums
 from jaxsph.rhs import make_rhs
 from jaxsph.schemes import Scheme
 from jaxsph.schemes.dfsph_solve import DENSITY, DIVERGENCE, Problem, Solve, converged, iterate
@@ -216,11 +216,14 @@ class _Operator:
         r = jnp.sum(v * self.g, axis=-1) - jnp.sum(self.mg.dot(gather_vector(v, self.idx)), axis=1)
         return jnp.where(self.fluid, r, 0.0)
 
-    def kick(self, k, dt):
+    def kick(self, k, dt, together=True):
         """The velocity change −dt Σ_j m_j (k_i + k_j) ∇W_ij of a pressure k ``[n]`` given
-        on the fluid (a wall slot: β k_i), ``[n, d]``, zero off the fluid."""
+        on the fluid (a wall slot: β k_i), ``[n, d]``, zero off the fluid. ``together``: the
+        components summed in one reduction (`slot_sums`), which JAX cannot transpose; a
+        linear map that is transposed (the implicit gradient's) sums them apart."""
         k = jnp.where(self.fluid, k, 0.0)
-        a = k[:, None] * self.g_own + (self.mg * gather(k, self.idx)).sum()
+        a = k[:, None] * self.g_own + jnp.stack(slot_sums(*(self.mg * gather(k, self.idx)).parts, together=together),
+                                                -1)
         return jnp.where(self.fluid[:, None], -dt * a, 0.0)
 
 

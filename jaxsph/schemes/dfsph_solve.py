@@ -10,7 +10,8 @@ dk = 0 elsewhere — solved by BiCGSTAB preconditioned with the solve's diagonal
 iterations is stored for the reverse pass.
 
 The pair data a solve works on (``Problem.op``) is the scheme's per-step operator: ``rate(v)``
-(Σ_j m_j (v_i − v_j)·∇W_ij), ``kick(k, dt)`` (the velocity change of a pressure k), ``inv_d``
+(Σ_j m_j (v_i − v_j)·∇W_ij), ``kick(k, dt, together)`` (the velocity change of a pressure k;
+``together=False`` where it is transposed), ``inv_d``
 (1/D_i) and ``fluid``.
 """
 
@@ -165,7 +166,7 @@ def _converged_jvp(solve, primals, tangents):
     tolerance = GRADIENT_TOLERANCE[np.dtype(dtype)]
 
     def matvec(x):  # −∂r/∂k on the particles under pressure, the identity elsewhere
-        return -mask * solve.linear(pb, pb.op.kick(mask * x, pb.dt)) + (1.0 - mask) * x
+        return -mask * solve.linear(pb, pb.op.kick(mask * x, pb.dt, together=False)) + (1.0 - mask) * x
 
     def krylov(mv, b):
         return jax.scipy.sparse.linalg.bicgstab(mv, b, tol=tolerance, atol=0.0, maxiter=GRADIENT_ITERATIONS,
