@@ -39,9 +39,9 @@ def save_figure(fig, path: str, dpi: int = 110) -> str:
     return path
 
 
-def save_rows(path: str, rows: list[dict]) -> str:
-    """Write ``rows`` (dicts with the same keys) as a CSV table (`jaxsph.io.write_rows`, 6
-    significant digits); print and return the path."""
-    write_rows(path, rows)
+def save_rows(path: str, rows: list[dict], digits: int = 6) -> str:
+    """Write ``rows`` (dicts with the same keys) as a CSV table (`jaxsph.io.write_rows`,
+    ``digits`` significant digits); print and return the path."""
+    write_rows(path, rows, digits)
     print(f"wrote {path}")
     return path

@@ -13,13 +13,14 @@ import argparse
 import os
 
 import jaxsph as js
-from _common import RESULTS, pyplot, save_figure
+from _common import add_out, pyplot, save_figure
 
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description="3D dam-break free surface by marching cubes")
     parser.add_argument("--dx", type=float, default=1.0 / 8)
+    add_out(parser, what="folder for the PLY and PNG files")
     args = parser.parse_args(argv)
     scene = js.scenes.dam_break(dx=args.dx, dim=3)
     ts = scene.meta["time_scale"]
@@ -39,10 +40,9 @@ def main(argv=None):
         ax.view_init(elev=22, azim=-70)
         ax.set_title(f"T = {res.frames.t[k] / ts:.1f} ({len(faces)} triangles)")
         if k == 2:
-            js.viz.write_mesh(os.path.join(RESULTS, "dam_break_3d_surface.ply"), verts, faces)
+            js.viz.write_mesh(os.path.join(args.out, "dam_break_3d_surface.ply"), verts, faces)
     fig.tight_layout()
-    png = os.path.join(RESULTS, "dam_break_3d_surface.png")
-    save_figure(fig, png)
+    save_figure(fig, os.path.join(args.out, "dam_break_3d_surface.png"))
 
 
 if __name__ == "__main__":

@@ -12,23 +12,21 @@ noise that does not converge pointwise). For each history the RMS changes betwee
 successive resolutions give the observed order p = log2(‖f_n − f_2n‖ / ‖f_2n − f_4n‖) and the
 Richardson extrapolation f_∞ = f_4n + (f_4n − f_2n)/(2^p − 1), drawn where p >= 0.5.
 
-Writes experiments/results/dam_break_convergence.{csv,png} (``_dfsph`` added to the names for
+Writes dam_break_convergence.{csv,png} to ``--out`` (experiments/results; ``_dfsph`` added to the names for
 DFSPH); prints the orders.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import os
 
 import numpy as np
 
 import jaxsph as js
-from jaxsph.io import atomic_path
 from jaxsph.kernels import get_kernel
-from _common import RESULTS, pyplot, save_figure
+from _common import add_out, pyplot, save_figure, save_rows
 
 T_FRONT = np.linspace(0.0, 2.5, 26)
 T_WALL = np.linspace(3.0, 5.0, 41)
@@ -72,6 +70,7 @@ def main(argv=None):
     parser.add_argument("--ladder", type=int, nargs=3, default=[20, 40, 80])
     parser.add_argument("--scheme", choices=("wcsph", "dfsph"), default="wcsph")
     parser.add_argument("--no-plot", action="store_true")
+    add_out(parser)
     args = parser.parse_args(argv)
     suffix = "" if args.scheme == "wcsph" else f"_{args.scheme}"
     fronts, walls = [], []
@@ -87,15 +86,11 @@ def main(argv=None):
         out[name] = limit
         print(f"{name}: RMS changes {c1:.4f} (a/{args.ladder[0]} → a/{args.ladder[1]}), {c2:.4f} "
               f"(a/{args.ladder[1]} → a/{args.ladder[2]}), observed order {p:.2f}")
-    path = os.path.join(RESULTS, f"dam_break_convergence{suffix}.csv")
-    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["history", "T"] + [f"a/{n}" for n in args.ladder] + ["richardson"])
-        for name, T, f in (("front", T_FRONT, fronts), ("far-wall pressure", T_WALL, walls)):
-            for k, t in enumerate(T):
-                limit = "" if out[name] is None else f"{out[name][k]:.5g}"
-                w.writerow([name, f"{t:.3f}"] + [f"{g[k]:.5g}" for g in f] + [limit])
-    print(f"wrote {path}")
+    save_rows(os.path.join(args.out, f"dam_break_convergence{suffix}.csv"), [
+        dict(history=name, T=float(t), **{f"a/{n}": float(g[k]) for n, g in zip(args.ladder, f)},
+             richardson="" if out[name] is None else float(out[name][k]))
+        for name, T, f in (("front", T_FRONT, fronts), ("far-wall pressure", T_WALL, walls))
+        for k, t in enumerate(T)])
     if not args.no_plot:
         plt = pyplot()
 
@@ -112,8 +107,7 @@ def main(argv=None):
         a.set_xlabel("T"), a.set_ylabel("Z = x_front / a"), a.legend(fontsize=8), a.set_xlim(0, 2.5)
         b.set_xlabel("T"), b.set_ylabel("p / (ρ0 g a) at 0.1 column heights, ΔT = 0.2 mean"), b.legend(fontsize=8)
         fig.tight_layout()
-        png = os.path.join(RESULTS, f"dam_break_convergence{suffix}.png")
-        save_figure(fig, png)
+        save_figure(fig, os.path.join(args.out, f"dam_break_convergence{suffix}.png"))
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import jaxsph as js  # noqa: E402
-from _common import RESULTS, save_rows
+from _common import add_out, save_rows
 
 TIGHT = dict(solver_tolerance=1e-13, divergence_tolerance=1e-12, max_iterations=5000)
 TIGHTER_DAM = dict(solver_tolerance=1e-10, divergence_tolerance=1e-9, max_iterations=1000)
@@ -88,7 +88,7 @@ def compare(case, scene, n_steps, unrolled, which, shift_eps):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--out", default=os.path.join(RESULTS, "dfsph_gradients.csv"))
+    add_out(parser, what="folder for dfsph_gradients.csv")
     args = parser.parse_args(argv)
     tank = js.scenes.hydrostatic_tank(nx=8, scheme="dfsph", dtype=np.float64)
     tank = tank.replace(params=tank.params.replace(dt=2e-3, **TIGHT))
@@ -101,7 +101,7 @@ def main(argv=None):
     dam = dam.replace(params=dam.params.replace(**TIGHTER_DAM))
     # (30 fixed iterations do not reach these tolerances: the unrolled run would stop.)
     rows += compare("dam break a/8, 20 steps, tolerance 1e-10", dam, 20, 0, ["shift", "alpha"], 1e-6)
-    save_rows(args.out, rows)
+    save_rows(os.path.join(args.out, "dfsph_gradients.csv"), rows)
 
 
 if __name__ == "__main__":

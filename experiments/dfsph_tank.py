@@ -26,7 +26,7 @@ import numpy as np
 
 import jaxsph as js
 from jaxsph.schemes import dfsph
-from _common import RESULTS, save_rows
+from _common import add_out, save_rows
 
 
 
@@ -77,12 +77,12 @@ def main(argv=None) -> int:
     parser.add_argument("--max-iterations", type=float, nargs="*", default=[100.0, 1000.0],
                         help="Params.max_iterations of the runs (each tank runs with each; default 100 and 1000)")
     parser.add_argument("--no-write", action="store_true", help="print only")
+    add_out(parser, what="folder for dfsph_tank.csv")
     args = parser.parse_args(argv)
     dfsph.BETA = args.beta
     rows = [row for nx in args.nx for bound in args.max_iterations for row in measure(nx, args.t_end, bound)]
     if not args.no_write and rows:
-        path = os.path.join(RESULTS, "dfsph_tank.csv")
-        save_rows(path, rows)
+        save_rows(os.path.join(args.out, "dfsph_tank.csv"), rows)
     return 0
 
 

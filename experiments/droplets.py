@@ -4,21 +4,20 @@ oscillating drop against Rayleigh (viscous, and inviscid for three periods at nx
 
     python experiments/droplets.py        # about 8 minutes on 2 CPU cores
 
-Writes experiments/results/droplets.{csv,png}. The cohesion force has no physical σ: its
+Writes droplets.{csv,png} to ``--out`` (experiments/results). The cohesion force has no physical σ: its
 effective σ is read off the Laplace pressure of a resting drop, σ_eff = R·p_inner.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 
 import numpy as np
 
 import jaxsph as js
-from jaxsph.io import write_rows
-from _common import RESULTS, pyplot, save_figure
-
+from _common import add_out, pyplot, save_figure, save_rows
 
 
 def inner_pressure(scene, res):
@@ -29,7 +28,10 @@ def inner_pressure(scene, res):
     return np.asarray(values)
 
 
-def main():
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_out(parser)
+    args = parser.parse_args(argv)
     rows = []
     # Resting drops: CSF (σ = 1) and cohesion (κ = 1, 2).
     resting = {}
@@ -74,12 +76,11 @@ def main():
         rows.append([f"square nu={nu:g}", "csf", 1.0, f"{circ.max():.4g}", f"{late.min():.4g}", sq_res.status.message])
         print(f"square drop nu={nu:g}: circularity max {circ.max():.3f}, lowest from t = 0.5 on {late.min():.3f}")
 
-    path = os.path.join(RESULTS, "droplets.csv")
     columns = ("case", "model", "coefficient", "value_1", "value_2", "value_3")
-    write_rows(path, [dict(zip(columns, row)) for row in rows])
-    print(f"wrote {path} (resting: inner pressure, sigma_eff, status; oscillating: period, Rayleigh, "
-          f"Rayleigh with sigma_eff; inviscid: period, period/Rayleigh, status; square: max circularity, "
-          f"lowest from t = 0.5 on, status)")
+    save_rows(os.path.join(args.out, "droplets.csv"), [dict(zip(columns, row)) for row in rows])
+    print("droplets.csv's values: (resting: inner pressure, sigma_eff, status; oscillating: period, Rayleigh, "
+          "Rayleigh with sigma_eff; inviscid: period, period/Rayleigh, status; square: max circularity, "
+          "lowest from t = 0.5 on, status)")
 
     plt = pyplot()
 
@@ -108,8 +109,7 @@ def main():
     axes[2].axhline(0.97, color="k", ls=":"), axes[2].axhline(math.pi / 4, color="0.5", ls=":")
     axes[2].set_xlabel("t"), axes[2].set_ylabel("circularity 4πA/P²"), axes[2].set_title("square drop, nx = 15")
     fig.tight_layout()
-    png = os.path.join(RESULTS, "droplets.png")
-    save_figure(fig, png)
+    save_figure(fig, os.path.join(args.out, "droplets.png"))
 
 
 if __name__ == "__main__":

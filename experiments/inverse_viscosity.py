@@ -14,13 +14,12 @@
     python experiments/inverse_viscosity.py --quick    # (a) nx = 16 only
     python experiments/inverse_viscosity.py --only dam_break   # (b) only
 
-Writes experiments/results/inverse_viscosity.{csv,png} and inverse_dam_break.{csv,png}.
+Writes inverse_viscosity.{csv,png} and inverse_dam_break.{csv,png} to ``--out`` (experiments/results).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 
 import jax
@@ -32,8 +31,7 @@ import numpy as np
 import optax
 
 import jaxsph as js
-from jaxsph.io import atomic_path
-from _common import RESULTS, pyplot, save_figure
+from _common import RESULTS, add_out, pyplot, save_figure, save_rows
 
 
 
@@ -131,7 +129,7 @@ def fit_dam_break(scene, nu_true, k_true, nu_start, k_start, *, T_end=1.5, frame
     return history, np.asarray(observed)
 
 
-def dam_break_inverse(n_per_a=8):
+def dam_break_inverse(out=RESULTS, n_per_a=8):
     # At c0 = 10 sqrt(2gH) the front hardly depends on the stiffness (2x k moves it by 0.003 a,
     # against 0.037 a for 2x ν): weak compressibility is chosen to make the flow independent of
     # c0. At c0 = 3 sqrt(2gH) the water is compressible enough (2x k: 0.008 a, 0.5x k: 0.024 a)
@@ -144,12 +142,9 @@ def dam_break_inverse(n_per_a=8):
     print(f"dam break a/{n_per_a}: nu = {nu:.5g} (true {nu_true}, error {abs(nu / nu_true - 1):.2e}), "
           f"stiffness = {k:.5g} (true {k_true:.5g}, error {abs(k / k_true - 1):.2e}) after {it} iterations, "
           f"misfit {value:.2e}")
-    csv_path = os.path.join(RESULTS, "inverse_dam_break.csv")
-    with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["iteration", "front_misfit", "nu", "stiffness", "nu_true", "stiffness_true"])
-        for row in history:
-            w.writerow([row[0], f"{row[1]:.6g}", f"{row[2]:.8g}", f"{row[3]:.8g}", nu_true, f"{k_true:.8g}"])
+    save_rows(os.path.join(out, "inverse_dam_break.csv"), [
+        dict(iteration=row[0], front_misfit=float(row[1]), nu=float(row[2]), stiffness=float(row[3]), nu_true=nu_true,
+             stiffness_true=k_true) for row in history], digits=8)
     plt = pyplot()
 
     hist = np.asarray(history)
@@ -164,9 +159,7 @@ def dam_break_inverse(n_per_a=8):
     c.set_xlabel("Adam iteration"), c.set_ylabel("stiffness / stiffness_true")
     fig.suptitle(f"Dam break a/{n_per_a}: ν and stiffness from the front history (T ≤ 1.5)")
     fig.tight_layout()
-    png = os.path.join(RESULTS, "inverse_dam_break.png")
-    save_figure(fig, png)
-    print(f"wrote {csv_path} and {png}")
+    save_figure(fig, os.path.join(out, "inverse_dam_break.png"))
     return history
 
 
@@ -174,9 +167,10 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--only", choices=["taylor_green", "dam_break"])
+    add_out(parser)
     args = parser.parse_args(argv)
     if args.only == "dam_break":
-        dam_break_inverse()
+        dam_break_inverse(args.out)
         return
     nx = 16 if args.quick else 20
     scene = js.scenes.taylor_green(nx=nx, reynolds=100.0, h_over_dx=3.0, dtype=np.float64)
@@ -187,12 +181,9 @@ def main(argv=None):
     print(f"nx = {nx}: nu = {nu:.6g} after {it} iterations (true {nu_true}, error {abs(nu / nu_true - 1):.2e}), "
           f"misfit {value:.2e}")
 
-    csv_path = os.path.join(RESULTS, "inverse_viscosity.csv")
-    with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["iteration", "relative_misfit", "nu", "nu_true"])
-        for row in history:
-            w.writerow([row[0], f"{row[1]:.6g}", f"{row[2]:.8g}", nu_true])
+    save_rows(os.path.join(args.out, "inverse_viscosity.csv"), [
+        dict(iteration=row[0], relative_misfit=float(row[1]), nu=float(row[2]), nu_true=nu_true) for row in history],
+        digits=8)
 
     plt = pyplot()
 
@@ -205,12 +196,9 @@ def main(argv=None):
     b.set_xlabel("L-BFGS iteration"), b.set_ylabel("ν (m²/s)"), b.legend()
     fig.suptitle(f"Taylor–Green nx = {nx}: viscosity from a synthetic trajectory")
     fig.tight_layout()
-    png = os.path.join(RESULTS, "inverse_viscosity.png")
-    save_figure(fig, png)
-    print(f"wrote {csv_path} and {png}")
-    plt.close(fig)
+    save_figure(fig, os.path.join(args.out, "inverse_viscosity.png"))
     if not args.quick and args.only is None:
-        dam_break_inverse()
+        dam_break_inverse(args.out)
 
 
 if __name__ == "__main__":

@@ -7,17 +7,20 @@ Three scenes with a known answer:
 
 - Taylor–Green (Re = 100): L2 velocity error against the exact decay at t = 0.5, relative to U;
 - Poiseuille start-up: max |u − series| / u_max at ν t/L² = 0.225;
-- 2D dam break: max |Z − Z_Martin–Moyce| for T <= 2.5.
+- 2D dam break: max |Z − Z_∞| for T <= 2.5, Z_∞ the Richardson extrapolation of the default
+  scene's front at a/20, a/40 and a/80 (`dam_break_convergence.py`; see `converged_front`).
 
 Each variant changes one choice of the scene's reference method (kernel with its usual
 support, density method, δ-SPH, shifting, viscosity form, time-step rule, integrator,
 float64; for the dam break also the incompressible DFSPH scheme). Each case runs twice:
 the wall time is the second, warm run's; the first call's extra time (tracing, lowering and
 compiling the program) is reported apart. For each scene the plot shows error
-against wall time, one line per variant through its resolutions, with the Pareto front (no
-other run is both faster and more accurate) circled.
+against wall time, one line per variant through its resolutions, the scene factory's default
+drawn with stars, and the Pareto front (no other run is both faster and more accurate)
+circled.
 
-Writes experiments/results/speed_vs_accuracy_<scene>.{csv,png}.
+Writes speed_vs_accuracy_<scene>.{csv,png} to ``--out`` (experiments/results); a ``default``
+column marks the scene's default.
 """
 
 from __future__ import annotations
@@ -33,13 +36,15 @@ jax.config.update("jax_enable_x64", True)  # for the float64 variant; the others
 import numpy as np
 
 import jaxsph as js
-from _common import add_out, pyplot, save_figure, save_rows
+from _common import RESULTS, add_out, pyplot, save_figure, save_rows
 
 
 
 def _tgv(n, kernel="wendland_c2", h_over_dx=3.0, density="continuity", diffusion=True, shifting="delta_plus",
          viscosity="morris", integrator="leapfrog", time_step="adaptive", dtype=np.float32,
-         density_velocity="moving"):
+         density_velocity="moving", scene_default=False):
+    if scene_default:  # the scene as `taylor_green` makes it (its own model and h = 4dx)
+        return js.scenes.taylor_green(nx=n, reynolds=100.0, dtype=dtype)
     # Particle shifting needs the leapfrog's half-step velocity; symplectic Euler runs without it.
     model = js.Model(kernel=kernel, density=density, eos="linear", viscosity=viscosity, integrator=integrator,
                      density_diffusion=diffusion and density != "summation",
@@ -69,8 +74,9 @@ VARIANTS = {
     "taylor_green": {
         "reference (delta+-SPH: Wendland C2 h=3dx, continuity + delta-SPH, delta+ shifting, Morris, adaptive dt, f32)": {},
         "density rate of the fluid velocity": dict(density_velocity="fluid"),
-        "fluid-velocity density rate, normalised Morris (the scene's default)": dict(
-            density_velocity="fluid", viscosity="morris_normalised"),
+        "fluid-velocity density rate, normalised Morris": dict(density_velocity="fluid",
+                                                               viscosity="morris_normalised"),
+        "the scene's default (the above at h=4dx)": dict(scene_default=True),
         "Fickian shifting (A = 2)": dict(shifting="fickian"),
         "summation density": dict(density="summation", diffusion=False),
         "no shifting": dict(shifting=False),
@@ -103,6 +109,9 @@ VARIANTS = {
     },
 }
 BUILD = {"taylor_green": _tgv, "poiseuille": _poiseuille, "dam_break": _dam}
+DEFAULTS = {"taylor_green": "the scene's default (the above at h=4dx)",
+            "poiseuille": next(iter(VARIANTS["poiseuille"])), "dam_break": next(iter(VARIANTS["dam_break"]))}
+"""The variant of each scene that is the scene factory's default (its model and h)."""
 FULL = {"taylor_green": [16, 24, 32, 48], "poiseuille": [6, 8, 10, 14], "dam_break": [10, 15, 20]}
 QUICK = {"taylor_green": [12, 24], "poiseuille": [6, 10], "dam_break": [8]}  # dam break to T = 1
 # Variants whose error must fall with resolution (the quick test checks them).
@@ -139,15 +148,31 @@ def measure(name, n, options, dam_T=2.5):
         res, overhead = _run(scene, dam_T * ts, int(round(dam_T * 10)) + 1)
         T = res.frames.t / ts
         Z = np.asarray(js.probes.front_position(res.frames.x, res.kind)) / scene.meta["a"]
-        T_ref, Z_ref = js.scenes.martin_moyce_front()
+        T_ref, Z_ref = converged_front()
         sel = T_ref <= dam_T
         error = float(np.max(np.abs(np.interp(T_ref[sel], T[: len(Z)], Z) - Z_ref[sel]))) if res.status.ok else np.nan
     return error, res.wall_time, overhead, res.status.message, scene.state.n
 
 
+CONVERGED_FRONT = os.path.join(RESULTS, "dam_break_convergence.csv")
+"""The dam break's converged front: the Richardson extrapolation of the default scene's a/20,
+a/40 and a/80 fronts (``python experiments/dam_break_convergence.py``)."""
+
+
+def converged_front():
+    """(T, Z_∞) for T <= 2.5 from `CONVERGED_FRONT`. The dam break's accuracy is measured
+    against it rather than against Martin & Moyce's front, from which every resolution's
+    front departs by a systematic lag of the experiment (its gate's opening): against the
+    experiment a coarse run can come out closer than a fine one by chance."""
+    with open(CONVERGED_FRONT, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["history"] == "front"]
+    return np.array([float(r["T"]) for r in rows]), np.array([float(r["richardson"]) for r in rows])
+
+
 def pareto(rows):
-    """Mark the rows no other row beats in both wall time and error."""
+    """Mark the rows no other row beats in both wall time and error, and the scene's default."""
     for r in rows:
+        r["default"] = r["variant"] == DEFAULTS[r["scene"]]
         r["pareto"] = bool(np.isfinite(r["error"])) and not any(
             o is not r and np.isfinite(o["error"]) and o["wall_s"] <= r["wall_s"] and o["error"] <= r["error"]
             and (o["wall_s"] < r["wall_s"] or o["error"] < r["error"]) for o in rows)
@@ -175,10 +200,13 @@ def write_csv(path, rows):
 def plot(name, rows, path):
     plt = pyplot()
 
-    fig, ax = plt.subplots(figsize=(8, 5.5))
+    fig, ax = plt.subplots(figsize=(13.5, 5.5))
     for label in dict.fromkeys(r["variant"] for r in rows):
         sel = [r for r in rows if r["variant"] == label]
-        ax.plot([r["wall_s"] for r in sel], [r["error"] for r in sel], "o-", ms=4, label=label)
+        default = label == DEFAULTS[name]
+        ax.plot([r["wall_s"] for r in sel], [r["error"] for r in sel], "*-" if default else "o-", ms=10 if default else 4,
+                lw=2.5 if default else 1.5, label=label + (" [default]" if default and "default" not in label else ""),
+                zorder=3 if default else 2)
     front = sorted((r for r in rows if r["pareto"]), key=lambda r: r["wall_s"])
     ax.plot([r["wall_s"] for r in front], [r["error"] for r in front], "o", ms=11, mfc="none", mec="k",
             label="Pareto front")
@@ -187,10 +215,10 @@ def plot(name, rows, path):
     ax.set_xlabel("wall time of a warm run (s)")
     ax.set_ylabel({"taylor_green": "L2 velocity error / U at t = 0.5",
                    "poiseuille": "max |u - series| / u_max at νt/L² = 0.225",
-                   "dam_break": "max |Z - Z_MM| for T <= 2.5"}[name])
+                   "dam_break": "max |Z - Z_inf| for T <= 2.5 (Z_inf: Richardson limit of a/20-a/80)"}[name])
     ax.set_title(f"{name}: error against wall time (resolutions {sorted({r['resolution'] for r in rows})})")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     save_figure(fig, path)
 

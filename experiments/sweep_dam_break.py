@@ -4,22 +4,20 @@ vmapped program; each member with its own stable time step).
     python experiments/sweep_dam_break.py            # 3 × 3 members at dx = a/15 to T = 3
     python experiments/sweep_dam_break.py --quick    # 2 × 2 members at dx = a/10 to T = 1.5
 
-Writes experiments/results/sweep_dam_break.{csv,png}: the front Z(T) of every member against
+Writes sweep_dam_break.{csv,png} to ``--out`` (experiments/results): the front Z(T) of every member against
 Martin & Moyce, and the largest front error for T <= min(2.5, T_end) per (α, c0).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import os
 
 import numpy as np
 
 import jaxsph as js
-from jaxsph.io import atomic_path
-from _common import RESULTS, pyplot, save_figure
+from _common import add_out, pyplot, save_figure, save_rows
 
 
 
@@ -49,6 +47,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description="dam-break front over a viscosity × stiffness sweep")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--no-plot", action="store_true")
+    add_out(parser)
     args = parser.parse_args(argv)
     if args.quick:
         n, T_end, alphas, factors = 10, 1.5, [0.02, 0.2], [5.0, 10.0]
@@ -60,16 +59,10 @@ def main(argv=None):
     for r in rows:
         print(f"  α = {r['alpha']:.3g}, c0 = {r['c0_factor']:.0f} sqrt(2gH): {r['status']}, {r['steps']} steps, "
               f"max |ΔZ| = {r['front_error']:.3f}")
-    path = os.path.join(RESULTS, "sweep_dam_break.csv")
-    with atomic_path(path) as tmp:
-        with open(tmp, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["alpha", "c0_over_sqrt_2gH", "status", "steps", "dt", "max_front_error", "T", "Z"])
-            for r in rows:
-                for t, z in zip(T, r["front"]):
-                    w.writerow([f"{r['alpha']:.4g}", f"{r['c0_factor']:.4g}", r["status"], r["steps"], f"{r['dt']:.4g}",
-                                f"{r['front_error']:.4g}", f"{t:.4g}", f"{z:.4g}"])
-    print(f"wrote {path}")
+    save_rows(os.path.join(args.out, "sweep_dam_break.csv"), [
+        dict(alpha=r["alpha"], c0_over_sqrt_2gH=r["c0_factor"], status=r["status"], steps=r["steps"], dt=r["dt"],
+             max_front_error=r["front_error"], T=float(t), Z=float(z))
+        for r in rows for t, z in zip(T, r["front"])])
     if args.no_plot:
         return rows
     plt = pyplot()
@@ -95,8 +88,7 @@ def main(argv=None):
     fig.colorbar(im, ax=b, label="max |ΔZ|, T ≤ 2.5")
     fig.suptitle(f"dam break dx = a/{n}: one js.sweep of {len(rows)} members, {sw.wall_time:.0f} s")
     fig.tight_layout()
-    png = os.path.join(RESULTS, "sweep_dam_break.png")
-    save_figure(fig, png)
+    save_figure(fig, os.path.join(args.out, "sweep_dam_break.png"))
     return rows
 
 

@@ -6,22 +6,19 @@ Fickian shifting, A = 20) and the plain seed scheme; with PySPH's two measures o
     python experiments/taylor_green.py            # nx = 50 to t = 1
     python experiments/taylor_green.py --nx 100 --t-end 2
 
-Prints a table and writes experiments/results/taylor_green_decay.{csv,png}.
+Prints a table and writes taylor_green_decay.{csv,png} to ``--out`` (experiments/results).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import os
 
 import numpy as np
 
 import jaxsph as js
-from jaxsph.io import atomic_path
-from _common import RESULTS, pyplot, save_figure
-
+from _common import add_out, pyplot, save_figure, save_rows
 
 
 def run(nx, t_end, n_frames, model=None, h_over_dx=4.0, **scene_args):
@@ -49,6 +46,7 @@ def main(argv=None):
     parser.add_argument("--t-end", type=float, default=1.0)
     parser.add_argument("--frames", type=int, default=21)
     parser.add_argument("--no-plot", action="store_true")
+    add_out(parser)
     args = parser.parse_args(argv)
 
     plain = js.Model(kernel="cubic_spline", density="summation", eos="linear", viscosity="morris")
@@ -68,16 +66,10 @@ def main(argv=None):
             print(f"  t = {t:5.2f}  E/E0 = {ke:.4f}  exact {ke_exact:.4f}  ratio {ke / ke_exact:.4f}  "
                   f"velocity L2 error {err:.4f}  L∞ {linf:.4f}  L1 {l1:.4f}")
 
-    csv_path = os.path.join(RESULTS, "taylor_green_decay.csv")
-    with atomic_path(csv_path) as tmp, open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["variant", "nx", "t", "E_over_E0", "E_over_E0_exact", "velocity_L2_error", "Linf_max_speed",
-                    "L1_speed"])
-        for name, rows in table.items():
-            for t, ke, ke_exact, err, linf, l1 in rows:
-                w.writerow([name, args.nx, f"{t:.6g}", f"{ke:.6g}", f"{ke_exact:.6g}", f"{err:.6g}", f"{linf:.6g}",
-                            f"{l1:.6g}"])
-    print(f"wrote {csv_path}")
+    save_rows(os.path.join(args.out, "taylor_green_decay.csv"), [
+        dict(variant=name, nx=args.nx, t=t, E_over_E0=ke, E_over_E0_exact=ke_exact, velocity_L2_error=err,
+             Linf_max_speed=linf, L1_speed=l1)
+        for name, rows in table.items() for t, ke, ke_exact, err, linf, l1 in rows])
 
     if not args.no_plot:
         plt = pyplot()
@@ -98,8 +90,7 @@ def main(argv=None):
         c.axhline(0.049, color="grey", ls=":", lw=1, label="PySPH EDAC, max over the run")
         c.legend(fontsize=8)
         fig.tight_layout()
-        png = os.path.join(RESULTS, "taylor_green_decay.png")
-        save_figure(fig, png)
+        save_figure(fig, os.path.join(args.out, "taylor_green_decay.png"))
 
 
 if __name__ == "__main__":

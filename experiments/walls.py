@@ -5,13 +5,13 @@ Morris et al. 1997), the hydrostatic tank, the lid-driven cavity at Re = 100 (Gh
     python experiments/walls.py                 # all, about 10 minutes on 2 CPU cores
     python experiments/walls.py --only dam_break
 
-Writes experiments/results/{channels,hydrostatic_tank,cavity,dam_break_front,dam_break_snapshots}.{csv,png}.
+Writes {channels,hydrostatic_tank,cavity,dam_break_front,dam_break_snapshots}.{csv,png} to ``--out``
+(experiments/results).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 
 import jax
@@ -21,24 +21,14 @@ jax.config.update("jax_enable_x64", True)  # the channel flows run in float64
 import numpy as np
 
 import jaxsph as js
-from jaxsph.io import atomic_path
-from _common import RESULTS, pyplot, save_figure
+from _common import add_out, pyplot, save_figure, save_rows
 
 
-def _save(fig, name):
-    save_figure(fig, os.path.join(RESULTS, name))
+def _write_csv(out, name, header, rows):
+    save_rows(os.path.join(out, name), [dict(zip(header, row, strict=True)) for row in rows])
 
 
-def _write_csv(name, header, rows):
-    path = os.path.join(RESULTS, name)
-    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        w.writerows(rows)
-    print(f"wrote {path}")
-
-
-def channels():
+def channels(out):
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     rows = []
@@ -54,18 +44,18 @@ def channels():
             y, u = res.frames.x[k][fluid, 1], res.frames.v[k][fluid, 0]
             exact = scene.meta["exact_velocity"](y, res.frames.t[k])
             err = float(np.max(np.abs(u - exact)) / u_max)
-            rows.append([name, scene.meta["length"] / scene.meta["dx"], f"{res.frames.t[k]:.4g}", f"{err:.4g}"])
+            rows.append([name, scene.meta["length"] / scene.meta["dx"], float(res.frames.t[k]), err])
             ax.plot(scene.meta["exact_velocity"](y_fine, res.frames.t[k]) / u_max, y_fine / length, "k-", lw=0.8)
             ax.plot(u / u_max, y / length, "o", ms=3, label=f"t = {res.frames.t[k]:.3g} s (max err {err:.3f})")
         ax.set_xlabel("u / u_max"), ax.set_ylabel("y / L"), ax.set_title(f"{name}, ny = {length / scene.meta['dx']:.0f}")
         ax.legend(fontsize=7)
         print(f"{name}: {res.steps} steps in {res.wall_time:.1f} s")
     fig.tight_layout()
-    _save(fig, "channels.png")
-    _write_csv("channels.csv", ["scene", "ny", "t", "max_error_over_u_max"], rows)
+    save_figure(fig, os.path.join(out, "channels.png"))
+    _write_csv(out, "channels.csv", ["scene", "ny", "t", "max_error_over_u_max"], rows)
 
 
-def hydrostatic_tank():
+def hydrostatic_tank(out):
     plt = pyplot()
     scene = js.scenes.hydrostatic_tank()
     res = js.simulate(scene, t_end=3.0, n_frames=31)
@@ -78,7 +68,7 @@ def hydrostatic_tank():
         exact = scene.meta["exact_pressure"](x[deep, 1])
         err = np.sqrt(np.sum((p[deep] - exact) ** 2) / np.sum(exact**2))
         speed = np.max(np.linalg.norm(v, axis=1)) / np.sqrt(9.81 * height)
-        rows.append([f"{t:.3g}", f"{err:.4g}", f"{speed:.4g}"])
+        rows.append([float(t), float(err), float(speed)])
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
     x, p = res.frames.x[-1][fluid], res.frames.p[-1][fluid]
     a.plot(p / (1000 * 9.81 * height), x[:, 1] / height, ".", ms=3, label="SPH, t = 3 s")
@@ -91,11 +81,11 @@ def hydrostatic_tank():
     b.set_xlabel("t (s)"), b.legend()
     fig.suptitle(f"hydrostatic tank, nx = {height / scene.meta['dx']:.0f}")
     fig.tight_layout()
-    _save(fig, "hydrostatic_tank.png")
-    _write_csv("hydrostatic_tank.csv", ["t", "pressure_L2_error", "max_speed_over_sqrt_gH"], rows)
+    save_figure(fig, os.path.join(out, "hydrostatic_tank.png"))
+    _write_csv(out, "hydrostatic_tank.csv", ["t", "pressure_L2_error", "max_speed_over_sqrt_gH"], rows)
 
 
-def cavity():
+def cavity(out):
     plt = pyplot()
     scene = js.scenes.lid_driven_cavity(nx=40)
     res = js.simulate(scene, t_end=15.0, n_frames=151)  # the mean of t = 10–15 over 51 frames
@@ -119,12 +109,12 @@ def cavity():
     b.set_xlabel("x"), b.set_ylabel("v / U at y = ½"), b.legend(fontsize=8)
     fig.suptitle(f"lid-driven cavity, Re = 100 ({res.steps} steps, {res.wall_time:.0f} s)")
     fig.tight_layout()
-    _save(fig, "cavity.png")
-    _write_csv("cavity.csv", ["s", "u_at_x_half", "v_at_y_half"],
-               [[f"{s:.3g}", f"{u:.5g}", f"{v:.5g}"] for s, u, v in zip(line, u_line, v_line)])
+    save_figure(fig, os.path.join(out, "cavity.png"))
+    _write_csv(out, "cavity.csv", ["s", "u_at_x_half", "v_at_y_half"],
+               [[float(s), float(u), float(v)] for s, u, v in zip(line, u_line, v_line)])
 
 
-def dam_break():
+def dam_break(out):
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4.5))
     T_ref, Z_ref = js.scenes.martin_moyce_front()
@@ -140,7 +130,7 @@ def dam_break():
         err = float(np.max(np.abs(np.interp(T_ref[sel], T, Z) - Z_ref[sel])))
         label = f"dx = a/{n}{' (default)' if n == 25 else ''}: max |ΔZ| = {err:.3f}, {res.wall_time:.0f} s"
         ax.plot(T, Z, "-", label=label)
-        rows += [[n, f"{t:.4g}", f"{z:.4g}"] for t, z in zip(T, Z)]
+        rows += [[n, float(t), float(z)] for t, z in zip(T, Z)]
         print(f"dam break a/{n}: {scene.state.n} particles, {res.steps} steps, {res.wall_time:.1f} s, error {err:.3f}")
         if n == 40:
             snapshots = (scene, res)
@@ -148,8 +138,8 @@ def dam_break():
     ax.set_xlabel("T = t sqrt(2g/a)"), ax.set_ylabel("Z = x_front / a"), ax.set_xlim(0, 5)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    _save(fig, "dam_break_front.png")
-    _write_csv("dam_break_front.csv", ["resolution_a_over_dx", "T", "Z"], rows)
+    save_figure(fig, os.path.join(out, "dam_break_front.png"))
+    _write_csv(out, "dam_break_front.csv", ["resolution_a_over_dx", "T", "Z"], rows)
 
     scene, res = snapshots
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True, sharey=True)
@@ -162,15 +152,16 @@ def dam_break():
         sc = ax.scatter(x[fluid, 0], x[fluid, 1], s=1.5, c=p[fluid] / (1000 * 9.81 * 2.0), cmap="viridis", vmin=0, vmax=1.2)
         ax.set_title(f"T = {T[k]:.1f}"), ax.set_aspect("equal")
     fig.colorbar(sc, ax=axes, label="p / ρ g 2a", shrink=0.8)
-    _save(fig, "dam_break_snapshots.png")
+    save_figure(fig, os.path.join(out, "dam_break_snapshots.png"))
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description="wall-bounded scenes against their references")
     parser.add_argument("--only", choices=("channels", "hydrostatic_tank", "cavity", "dam_break"), nargs="*")
+    add_out(parser)
     args = parser.parse_args(argv)
     for name in args.only or ("channels", "hydrostatic_tank", "cavity", "dam_break"):
-        globals()[name]()
+        globals()[name](args.out)
 
 
 if __name__ == "__main__":

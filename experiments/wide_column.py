@@ -13,22 +13,20 @@ fluid at the wall face, `meta["pressure_probes"]`), with the time and height of 
 impact peak at 0.1 H: the largest reading within ``PEAK_WINDOW`` of the first frame that
 reads more than ½ ρgH.
 
-Writes experiments/results/wide_column.{csv,png} (the pressure histories) and prints a summary.
+Writes wide_column.{csv,png} (the pressure histories) to ``--out`` (experiments/results) and prints a summary.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 
 import jax
 import numpy as np
 
 import jaxsph as js
-from jaxsph.io import atomic_path
 from jaxsph.kernels import get_kernel
-from _common import RESULTS, pyplot, save_figure
+from _common import add_out, pyplot, save_figure, save_rows
 
 TAU_END = 8.0
 FRAMES = 3201  # every 0.0025 τ: an impact pulse lasts about 0.03 τ
@@ -85,6 +83,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description="the wide dam-break column to tau = 8")
     parser.add_argument("--ladder", type=int, nargs="+", default=[40, 80])
     parser.add_argument("--no-plot", action="store_true")
+    add_out(parser)
     args = parser.parse_args(argv)
     histories = {}
     for n in args.ladder:
@@ -95,14 +94,9 @@ def main(argv=None):
               f"every fluid particle inside: {inside(res)}; closest to the far face "
               f"{closest_to_far_wall(res):.2f} dx; first impact peak at 0.1 H: "
               + ("none" if peak is None else f"{peak[1]:.2f} ρgH at τ = {peak[0]:.3f}"), flush=True)
-    path = os.path.join(RESULTS, "wide_column.csv")
-    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["resolution", "tau"] + [f"p_{y:.1f}H" for y in HEIGHTS])
-        for n, (tau, p) in histories.items():
-            for k, t in enumerate(tau):
-                w.writerow([f"H/{n}", f"{t:.4f}"] + [f"{v:.5g}" for v in p[k]])
-    print(f"wrote {path}")
+    save_rows(os.path.join(args.out, "wide_column.csv"), [
+        dict(resolution=f"H/{n}", tau=float(t), **{f"p_{y:.1f}H": float(v) for y, v in zip(HEIGHTS, p[k])})
+        for n, (tau, p) in histories.items() for k, t in enumerate(tau)])
     if not args.no_plot:
         plt = pyplot()
 
@@ -115,8 +109,7 @@ def main(argv=None):
         axes[-1].set_xlabel("τ = t sqrt(g/H)")
         fig.suptitle("wide column (2H × H, tank 5.366 H): far-wall pressure")
         fig.tight_layout()
-        png = os.path.join(RESULTS, "wide_column.png")
-        save_figure(fig, png)
+        save_figure(fig, os.path.join(args.out, "wide_column.png"))
 
 
 if __name__ == "__main__":

@@ -50,16 +50,16 @@ __all__ = [
 ]
 
 
-def write_rows(path, rows):
+def write_rows(path, rows, digits: int = 6):
     """Write ``rows`` (dicts with the same keys) as a CSV table through `atomic_path`; floats
-    are written with 6 significant digits."""
+    are written with ``digits`` significant digits."""
     import csv
 
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         for r in rows:
-            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+            w.writerow({k: (f"{v:.{digits}g}" if isinstance(v, float) else v) for k, v in r.items()})
 
 
 # What the HDF5 datasets hold (SI units) and what the particle kinds mean.

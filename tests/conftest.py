@@ -20,6 +20,14 @@ jax.config.update("jax_enable_x64", True)
 
 import jaxsph as js
 
+PASSED: set[str] = set()
+"""The node ids of the tests that passed so far in this process (`pytest_runtest_logreport`)."""
+
+
+def pytest_runtest_logreport(report):
+    if report.when == "call" and report.passed:
+        PASSED.add(report.nodeid)
+
 
 @pytest.fixture(scope="session")
 def tgv_small():

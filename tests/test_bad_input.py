@@ -271,13 +271,6 @@ def test_the_controls_still_run(tg):
     assert int(traj.status) == 0
 
 
-def test_the_corpus_is_large():
-    """The parametrized tables alone hold the corpus (the single-case tests come on top)."""
-    api = (len(PARAM_CASES) + len(RUN_CASES) + len(NEIGHBOR_CASES) + len(ROLLOUT_CASES) + len(SCENE_CASES)
-           + len(SWEEP_CASES))
-    assert api >= 80 and len(CLI_CASES) >= 25
-
-
 # ----------------------------------------------------------------------------- the CLI
 
 
@@ -391,3 +384,25 @@ def test_cli_failed_run_prints_the_simulation_error_and_keeps_it(tmp_path, capsy
         assert "simulation failed at step" in f.attrs["message"]
         assert int(f.attrs["fail_step"]) >= 0 and float(f.attrs["stable_dt"]) > 0
     assert not os.path.exists(out / "movie.mp4") or os.path.getsize(out / "movie.mp4") > 0
+
+
+def test_the_corpus_ran_and_is_large(request):
+    """The cases of this file's tables that ran and passed in this session (the tests before
+    this one, which runs last in the file): every collected case, at least 80 of the API's and
+    25 of the CLI's. Skipped where the file was not collected whole (a ``-k`` selection)."""
+    from conftest import PASSED
+
+    here = request.node.module
+    cases = [item for item in request.session.items
+             if getattr(item, "module", None) is here and hasattr(item, "callspec")]
+    tables = (len(PARAM_CASES) + len(RUN_CASES) + len(NEIGHBOR_CASES) + len(ROLLOUT_CASES) + len(SCENE_CASES)
+              + len(SWEEP_CASES))
+    cli = [item for item in cases if item.originalname == "test_cli_bad_input_exits_2_with_one_line"]
+    api = [item for item in cases if item.originalname in (
+        "test_bad_params_leaf", "test_bad_run_argument", "test_bad_neighbor_config",
+        "test_rollout_validates_what_it_is_handed", "test_bad_scene_factory_argument", "test_bad_sweep_argument")]
+    if len(api) < tables or len(cli) < len(CLI_CASES):
+        pytest.skip("the corpus was not collected whole")
+    passed = [item for item in api + cli if item.nodeid in PASSED]
+    assert len(passed) == len(api) + len(cli)
+    assert len(api) >= 80 and len(cli) >= 25

@@ -556,18 +556,26 @@ def test_wide_column_stays_in_its_tank_to_tau_8(wide_column_h40):
     assert np.all(p[tau > 6.0].mean(axis=0) > 0.1)
 
 
-def _packaged_wide_column(wide, resolution):
-    with open(os.path.join(wide.RESULTS, "wide_column.csv"), newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r["resolution"] == resolution]
+DATA = os.path.join(os.path.dirname(__file__), "data")
+"""The reference runs the convergence tests compare with (tests/data/README.md)."""
+
+
+def _reference_rows(name):
+    with open(os.path.join(DATA, name), newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _reference_wide_column():
+    rows = _reference_rows("wide_column_h80.csv")
     return np.array([float(r["tau"]) for r in rows]), np.array([float(r["p_0.1H"]) for r in rows])
 
 
 @pytest.mark.slow
 def test_wide_column_first_impact_peak_at_the_same_time_at_h40_and_h80(wide_column_h40):
     """The first impact peak at 0.1 H (`experiments/wide_column.py`'s `first_peak`, frames
-    every 0.0025 τ) at H/40 within 0.05 of its τ in the packaged H/80 run."""
+    every 0.0025 τ) at H/40 within 0.05 of its τ in the H/80 reference run (tests/data)."""
     wide, res, tau, p = wide_column_h40
-    fine_tau, fine_p = _packaged_wide_column(wide, "H/80")
+    fine_tau, fine_p = _reference_wide_column()
     assert fine_tau[-1] == pytest.approx(8.0)
     coarse, fine = wide.first_peak(tau, p[:, 0]), wide.first_peak(fine_tau, fine_p)
     print(f"wide column first impact peak at 0.1 H: H/40 {coarse}, H/80 {fine}")
@@ -577,12 +585,10 @@ def test_wide_column_first_impact_peak_at_the_same_time_at_h40_and_h80(wide_colu
 @pytest.mark.slow
 def test_dam_break_converges_to_the_richardson_extrapolation():
     """The front Z(T <= 2.5) and the smoothed far-wall pressure (3 <= T <= 5) at a/20 and a/40,
-    with a/80 from the packaged run of `experiments/dam_break_convergence.py`: the RMS changes
+    with a/80 from the reference run (tests/data): the RMS changes
     between successive resolutions shrink at an observed order above 0.5."""
     ladder = load_experiment("dam_break_convergence")
-    path = os.path.join(ladder.RESULTS, "dam_break_convergence.csv")
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = _reference_rows("dam_break_a80.csv")
     finest = {name: np.array([float(r["a/80"]) for r in rows if r["history"] == name])
               for name in ("front", "far-wall pressure")}
     runs = [ladder.histories(n) for n in (20, 40)]
