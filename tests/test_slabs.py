@@ -78,6 +78,19 @@ _CHILD = textwrap.dedent('''
     found["checkpoint"] = dict(
         equal=all(np.array_equal(getattr(resumed.frames, k), getattr(whole.frames, k)) for k in ("t", "x", "v", "rho")),
         steps=[resumed.steps, whole.steps], frames=len(resumed.frames.t))
+    # A sweep over α on a members × space mesh: two rows of two devices, three members (row 0
+    # runs two of them), each member split over its row's two slabs, the rows at once.
+    grid = Mesh(np.asarray(jax.devices()).reshape(2, 2), ("members", "space"))
+    alphas = [0.05, 0.1, 0.2]
+    swept = js.sweep(tank, 0.12, n_frames=4, alpha=alphas, mesh=grid)
+    alone = [js.simulate(tank.replace(params=tank.params.replace(alpha=a)), 0.12, 4) for a in alphas]
+    found["members_space"] = dict(
+        x=max(float(np.max(np.abs(swept.frames.x[i] - r.frames.x))) for i, r in enumerate(alone)),
+        v=max(float(np.max(np.abs(swept.frames.v[i] - r.frames.v))) for i, r in enumerate(alone)),
+        rho=max(float(np.max(np.abs(swept.frames.rho[i] - r.frames.rho))) for i, r in enumerate(alone)),
+        steps=swept.steps.tolist(), solo_steps=[r.steps for r in alone], ok=[s.ok for s in swept.status],
+        valid=bool(swept.valid.all()), t=swept.frames.t.tolist() == alone[0].frames.t.tolist(),
+        alpha=np.asarray(swept.params.alpha).tolist(), shape=list(swept.frames.x.shape))
     compare("tgv3d", js.scenes.taylor_green(nx=28, dim=3, h_over_dx=2.0, dtype=np.float64), 0.04, 3, [2])
     compare("tgv2d_thin", js.scenes.taylor_green(nx=80, h_over_dx=3.0, dtype=np.float64), 0.04, 3, [4])
 
@@ -126,6 +139,11 @@ _CHILD = textwrap.dedent('''
                                     mesh=Mesh(np.asarray(jax.devices()).reshape(2, 2), ("members", "space"))),
         "kind": lambda: js.simulate(js.scenes.taylor_green(nx=16), 0.01, 2, mesh="two"),
         "dfsph_grad": lambda: js.rollout(js.scenes.dam_break(dx=1 / 10, scheme="dfsph"), n_steps=2, mesh=2),
+        "sweep_axes": lambda: js.sweep(tank, 0.12, n_frames=2, alpha=[0.05], mesh=Mesh(
+            np.asarray(jax.devices()).reshape(2, 2), ("space", "members"))),
+        "sweep_kind": lambda: js.sweep(tank, 0.12, n_frames=2, alpha=[0.05], mesh=2),
+        "sweep_output": lambda: js.sweep(tank, 0.12, n_frames=2, alpha=[0.05], mesh=grid,
+                                         output=sys.argv[1] + ".sweep.h5"),
         "other_count": lambda: js.simulate(tank, 0.12, 4, mesh=4, checkpoint=sys.argv[1]),
         "one_device": lambda: js.simulate(tank, 0.12, 4, checkpoint=sys.argv[1]),
     }.items():
@@ -160,6 +178,17 @@ def test_a_dam_break_on_devices_is_the_run_of_one_device(split, mesh):
     assert run["x"] < 1e-10 and run["v"] < 1e-10 and run["rho"] < 1e-8  # ρ ~ 1000 kg/m³
     if run["devices"] > 1:
         assert run["migrations"] >= 3 and run["rebuilds"] >= 3
+
+
+@pytest.mark.slow
+def test_a_sweep_on_a_members_by_space_mesh_gives_each_member_its_solo_run(split):
+    """Three members over α on two rows of two devices (`sweep(..., mesh=Mesh(..., ("members",
+    "space")))`): each member the run of one device alone, within 1e-10, with its own steps,
+    in the members' order."""
+    run = split["members_space"]
+    assert run["ok"] == [True] * 3 and run["valid"] and run["t"] and run["alpha"] == [0.05, 0.1, 0.2]
+    assert run["shape"][:2] == [3, 4] and run["steps"] == run["solo_steps"]
+    assert run["x"] < 1e-10 and run["v"] < 1e-10 and run["rho"] < 1e-8
 
 
 @pytest.mark.slow
@@ -214,6 +243,9 @@ def test_bad_meshes_are_refused_naming_the_argument(split):
     assert errors["axes"].startswith("mesh: one run splits over one 'space' axis, got axes ('members', 'space')")
     assert errors["kind"].startswith("mesh: must be a jax.sharding.Mesh or a device count, got 'two'")
     assert "DFSPH's implicit derivative (Model.solver_iterations = 0) runs on one device" in errors["dfsph_grad"]
+    assert errors["sweep_axes"].startswith("sweep: mesh must have the axes ('members', 'space')")
+    assert errors["sweep_kind"].startswith("sweep: mesh must be a jax.sharding.Mesh with the axes")
+    assert errors["sweep_output"] == "sweep: output is not available with a members × space mesh"
     assert "was written by a run on 2 devices, not 4; resume it on the same devices" in errors["other_count"]
     assert "was written by a run on 2 devices; resume it with mesh=2" in errors["one_device"]
 

@@ -49,6 +49,7 @@ from jaxsph.run.members import Members, local_mesh, to_host
 from jaxsph.run.program import make_simulation
 from jaxsph.run.timing import CompileTimer
 from jaxsph.run.simulate import MAX_STEPS
+from jaxsph.run.sweep_split import check_mesh, split_sweep
 from jaxsph.run.validate import check_output, ensure_folder, validate, validate_count, validate_params, validate_time
 from jaxsph.status import Status
 
@@ -136,6 +137,7 @@ def sweep(
     output=None,
     checkpoint=None,
     keep_frames: bool = True,
+    mesh=None,
     **axes,
 ) -> SweepResult:
     """Run ``scene`` for every member of a parameter grid, as one vmapped compiled program.
@@ -165,6 +167,11 @@ def sweep(
       keep_frames: hold every frame in memory for ``SweepResult.frames`` (True), or only each
         member's last one (False; ``frames.t`` is then ``[t_end]``): with ``output`` and a
         ``batch_size``, the sweep holds one batch at a time.
+      mesh: a `jax.sharding.Mesh` of the axes ``("members", "space")``: each member runs split
+        over the devices of one row (its slabs over ``"space"``), the rows at once
+        (`run.sweep_split`); not with ``output``, ``checkpoint``, ``keep_frames=False``,
+        ``vectorize`` or ``batch_size``, and within one process. None: members over every
+        device, one device each.
       **axes: Params leaf name -> values, e.g. ``nu=np.geomspace(1e-4, 1e-2, 8)``.
 
     Returns:
@@ -205,6 +212,11 @@ def sweep(
         ensure_folder("checkpoint", checkpoint)
     if not isinstance(keep_frames, (bool, np.bool_)):
         raise ConfigError(f"keep_frames: must be True or False, got {keep_frames!r}")
+    if mesh is not None:
+        check_mesh(mesh, output=output is not None, checkpoint=checkpoint is not None,
+                   **{"keep_frames=False": not keep_frames, "vectorize": vectorize is not None,
+                      "batch_size": batch_size is not None})
+        return split_sweep(scene, batch, count, _take, t_end, n_frames, mesh, neighbors, max_steps, progress)
 
     start = time.perf_counter()
     mesh = local_mesh()
