@@ -2,8 +2,8 @@
 
 The list is jax-md's dense format: ``idx`` ``[n, capacity]`` holds, for every particle, the
 particles closer than the cut-off (support radius plus skin), padded with n; the list is
-allocated on the host, updated under `jit` (rebuilt once a particle has moved half the skin)
-and says through ``did_buffer_overflow`` that a cell or a row ran out of room. Only the build
+allocated on the host, updated under `jit` (rebuilt once two particles may have closed in by
+the skin, `may_have_closed_in`) and says through ``did_buffer_overflow`` that a cell or a row ran out of room. Only the build
 differs from jax-md's:
 
 1. each particle's cell on a uniform grid of cells no smaller than cut-off / split along
@@ -46,7 +46,8 @@ from jaxsph.cell_grid import (CellGrid, blocks, host_take, row_candidates, run_c
                                stable_order)
 from jaxsph.pairs import clamped, take
 
-__all__ = ["CellGrid", "CellNeighborFns", "build", "count_neighbors", "host_build", "run_counts", "stable_order"]
+__all__ = ["CellGrid", "CellNeighborFns", "build", "count_neighbors", "host_build", "may_have_closed_in", "run_counts",
+           "stable_order"]
 
 _PEC = partition.PartitionErrorCode
 BLOCK_CANDIDATES = 1 << 19
@@ -208,13 +209,27 @@ def build(grid: CellGrid, x, run_capacity: int, capacity: int, candidates: int =
     return idx, code
 
 
+def may_have_closed_in(d, skin):
+    """Whether two particles may have come closer by more than ``skin`` given their
+    displacements ``d`` ``[n, dim]`` since the last build: a pair not in the list was at least
+    the cut-off apart then, and is closer than h now only if |d_i − d_j| > skin. The largest
+    |d_i − d_j| is bounded by twice the largest |d| (jax-md's rule: rebuild at half the skin)
+    and by the diagonal of the box that holds every d; the smaller bound is used. Where part
+    of the fluid is at rest and part moves one way (a dam break's collapse and surge) the box's
+    diagonal is about the largest |d|, so a list lasts about twice as long."""
+    twice = 4.0 * jnp.max(jnp.sum(d * d, axis=-1))
+    box = jnp.sum((jnp.max(d, axis=0) - jnp.min(d, axis=0)) ** 2)
+    return jnp.minimum(twice, box) > skin * skin
+
+
 class CellNeighborFns:
     """``allocate`` and ``update`` of dense neighbour lists built by `build`.
 
     Args:
       displacement: jax-md displacement of the box (periodic wrap where the box has it).
       grid: the `CellGrid` (its cut-off is the list's: support radius plus skin).
-      skin: the lists are rebuilt once a particle has moved ``skin / 2``.
+      skin: the lists are rebuilt once two particles may have closed in by ``skin``
+        (`may_have_closed_in`).
       capacity_multiplier: head-room of the row and cell capacities over the occupancy found
         at allocation.
       candidates: candidates per block of the build.
@@ -226,7 +241,7 @@ class CellNeighborFns:
                  candidates: int = BLOCK_CANDIDATES, host_entries: int = HOST_ENTRIES):
         self.displacement = displacement
         self.grid = grid
-        self.threshold_sq = (0.5 * skin) ** 2
+        self.skin = skin
         self.capacity_multiplier = capacity_multiplier
         self.candidates = candidates
         self.host_entries = host_entries
@@ -286,11 +301,11 @@ class CellNeighborFns:
         return self._list(jax.device_put(idx), x, jax.device_put(np.zeros((), np.uint8)), run_capacity, capacity)
 
     def update(self, x, nbrs: partition.NeighborList, **unused) -> partition.NeighborList:
-        """The list at positions ``x``: rebuilt when a particle has moved half the skin since
-        the last build, else ``nbrs`` (traceable)."""
+        """The list at positions ``x``: rebuilt when two particles may have closed in by more
+        than the skin since the last build (`may_have_closed_in`), else ``nbrs`` (traceable)."""
         x = jax.lax.stop_gradient(x)
         d = jax.vmap(self.displacement)(x, nbrs.reference_position)
-        moved = jnp.max(jnp.sum(d * d, axis=-1)) > self.threshold_sq
+        moved = may_have_closed_in(d, self.skin)
 
         def rebuild(nb):
             idx, code = build(self.grid, x, nb.cell_list_capacity, nb.idx.shape[1], self.candidates)

@@ -54,7 +54,7 @@ class Carry:
 
 
 def update_neighbors(sp):
-    """jax-md's own update: skin check and, where a particle moved skin/2, a rebuild."""
+    """The list's own update: its skin check and, where it fires, a rebuild."""
     return lambda nbrs, x: nbrs.update(to_box(sp, x))
 
 

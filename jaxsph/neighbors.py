@@ -4,7 +4,8 @@ here.
 
 The neighbour list is jax-md's dense format (``idx`` of shape ``[n, capacity]``, padded with
 n) built on a uniform cell grid, with a skin: the list holds every pair closer than h + skin
-and is rebuilt only when some particle has moved more than skin/2 since the last build, so the
+and is rebuilt only when two particles may have come closer by more than the skin since the
+last build (`cell_list.may_have_closed_in`; jax-md's build: when one has moved skin/2), so the
 pairs inside the support h stay complete between rebuilds. The build is `cell_list.build`
 (blocked, one block of candidates at a time) or jax-md's own (``NeighborConfig.build``); both
 give the same pairs, in another order within a row.
@@ -36,8 +37,8 @@ from jaxsph.pairs import *  # noqa: F403 (the pair data of a list, re-exported: 
 from jaxsph.pairs import PairVec, pair_difference_rows
 from jaxsph.pairs import __all__ as _pair_names
 
-__all__ = ["BUILDS", "NeighborConfig", "NeighborFn", "SKIN", "Space", "allocate", "make_neighbor_fn", "make_space",
-           "to_box", *_pair_names]
+__all__ = ["BUILDS", "NeighborConfig", "NeighborFn", "SKIN", "Space", "allocate", "far_reference", "make_neighbor_fn",
+           "make_space", "to_box", *_pair_names]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,7 +126,8 @@ class NeighborConfig:
 
     Attributes:
       skin: skin as a fraction of h; pairs closer than (1 + skin)·h are listed and the list is
-        rebuilt once a particle has moved skin·h/2. A larger skin means fewer rebuilds but
+        rebuilt once two particles may have closed in by skin·h (`cell_list.may_have_closed_in`;
+        jax-md's build: once one has moved skin·h/2). A larger skin means fewer rebuilds but
         more pairs per step. None (the default) is `SKIN` [dim]: 0.2 in 1D and 2D, where a
         rebuild costs a few steps, 0.3 in 3D, where it costs more (docs/architecture.md,
         The neighbour build). `for_dim` gives the config with the skin set.
@@ -241,6 +243,15 @@ def allocate(neighbor_fn: NeighborFn, sp: Space, x, extra_capacity: int = 0, at_
     """Allocate a neighbour list for positions ``x`` (user coordinates) on the host (row and
     cell capacities at least ``at_least`` with the cell build)."""
     return neighbor_fn.allocate(to_box(sp, np.asarray(x)), extra_capacity=extra_capacity, at_least=at_least)
+
+
+def far_reference(reference, half_box):
+    """Reference positions ``[..., n, d]`` from which a list's skin check fires (a rebuild
+    forced through jax-md's ``update``): every other particle moved by ``half_box`` (a scalar or
+    ``[d]``, about half the box), so that the largest displacement and the spread of the
+    displacements (`cell_list.may_have_closed_in`) both reach it."""
+    odd = (jnp.arange(reference.shape[-2]) % 2).astype(reference.dtype)
+    return reference + odd[:, None] * jnp.asarray(half_box, reference.dtype)
 
 
 def to_box(sp: Space, x):

@@ -13,7 +13,7 @@ import jaxsph as js
 from jaxsph._jax_md import partition
 from jaxsph.cell_grid import CellGrid, run_counts, stable_order
 from jaxsph.cell_list import CellNeighborFns, host_build
-from jaxsph.neighbors import make_neighbor_fn, make_space, to_box
+from jaxsph.neighbors import far_reference, make_neighbor_fn, make_space, to_box
 
 
 def test_jaxsph_loads_only_jax_mds_space_and_partition_and_shares_them():
@@ -116,7 +116,7 @@ def test_every_split_of_the_cells_lists_the_pairs_brute_force_finds(split):
             assert 0 in grid.reach(), case  # an axis one cell wide
         fns = CellNeighborFns(sp.displacement, grid, skin, 1.25)
         allocated = fns.allocate(xb)
-        far = dataclasses.replace(allocated, reference_position=allocated.reference_position + 10.0)
+        far = dataclasses.replace(allocated, reference_position=far_reference(allocated.reference_position, 10.0))
         rebuilt = jax.jit(fns.update)(xb, far)
         assert not bool(allocated.did_buffer_overflow) and not bool(rebuilt.did_buffer_overflow), case
         np.testing.assert_array_equal(rebuilt.idx, allocated.idx, err_msg=case)
@@ -167,7 +167,7 @@ def test_the_default_skin_is_the_dimensions_and_a_given_one_is_kept(tgv_small):
         sim = js.make_simulation(tgv_small, neighbors)
         assert sim.neighbors.skin == skin
         assert sim.neighbor_fn._fns.grid.cutoff == pytest.approx(h * (1 + skin))
-        assert sim.neighbor_fn._fns.threshold_sq == pytest.approx((0.5 * skin * h) ** 2)
+        assert sim.neighbor_fn._fns.skin == pytest.approx(skin * h)
 
 
 @pytest.mark.parametrize("case", ["walled 2D", "thin periodic strip", "box 3D"])
@@ -290,13 +290,13 @@ def test_a_list_allocated_on_a_lattice_holds_the_disordered_flow():
     sp = make_space(domain, h + skin, np.float64)
     lattice = js.scenes.lattice([0.0, 0.0], [1.0, 1.0], dx)
     disordered = np.mod(lattice + np.random.default_rng(0).uniform(-0.3, 0.3, lattice.shape) * dx, 1.0)
-    far = 0.5  # a reference half a box away: the update rebuilds
+    far = 0.5  # every other reference half a box away: the update rebuilds
     for build, overflows in (("jax_md", True), ("cells", False)):
         neighbor_fn = make_neighbor_fn(sp, h, skin, 1.25, build)
         nbrs = neighbor_fn.allocate(to_box(sp, jnp.asarray(lattice)))
         assert not bool(nbrs.did_buffer_overflow)
         moved = neighbor_fn.update(to_box(sp, jnp.asarray(disordered)),
-                           dataclasses.replace(nbrs, reference_position=nbrs.reference_position + far))
+                           dataclasses.replace(nbrs, reference_position=far_reference(nbrs.reference_position, far)))
         assert bool(moved.did_buffer_overflow) == overflows, build
     exact, _ = _brute_force(np.asarray(to_box(sp, jnp.asarray(disordered))), sp.box, np.ones(2, bool), h + skin)
     assert _pairs(moved.idx, lattice.shape[0]) == exact
@@ -312,18 +312,43 @@ def _tank_list(build="cells"):
     return sp, neighbor_fn, jnp.asarray(x), neighbor_fn.allocate(to_box(sp, jnp.asarray(x)))
 
 
-def test_update_keeps_the_list_within_half_the_skin_and_rebuilds_beyond_it():
+def test_update_keeps_the_list_until_two_particles_may_have_closed_in_by_the_skin():
+    """One particle moved by 0.95 skin cannot have closed in on another by the skin: the list
+    is kept, and it still holds every pair inside h. Moved by 1.05 skin, or two particles
+    moved 0.55 skin each in opposite directions (jax-md's rule would rebuild at 0.5), the
+    list is rebuilt: the pairs of the moved positions, as a brute-force search finds them."""
     sp, neighbor_fn, x, nbrs = _tank_list()
     update = jax.jit(lambda nb, x: neighbor_fn.update(to_box(sp, x), nb))
-    skin = 0.8 / 30
-    small = update(nbrs, x.at[0, 0].add(0.45 * skin))
-    assert np.array_equal(small.idx, nbrs.idx)
-    np.testing.assert_array_equal(small.reference_position, nbrs.reference_position)
-    moved = x.at[0, 0].add(0.55 * skin)
-    big = update(nbrs, moved)
-    np.testing.assert_array_equal(big.reference_position, to_box(sp, moved))
-    exact, _ = _brute_force(np.asarray(to_box(sp, moved)), sp.box, np.zeros(2, bool), 2 / 30 + skin)
-    assert _pairs(big.idx, x.shape[0]) == exact and not bool(big.did_buffer_overflow)
+    h, skin = 2 / 30, 0.8 / 30
+
+    def pairs_within(positions, cutoff):
+        return _brute_force(np.asarray(to_box(sp, positions)), sp.box, np.zeros(2, bool), cutoff)[0]
+
+    kept_x = x.at[0, 0].add(0.95 * skin)
+    kept = update(nbrs, kept_x)
+    np.testing.assert_array_equal(kept.idx, nbrs.idx)
+    np.testing.assert_array_equal(kept.reference_position, nbrs.reference_position)
+    assert pairs_within(kept_x, h) <= _pairs(kept.idx, x.shape[0])
+    for moved in (x.at[0, 0].add(1.05 * skin), x.at[0, 0].add(0.55 * skin).at[1, 0].add(-0.55 * skin)):
+        big = update(nbrs, moved)
+        np.testing.assert_array_equal(big.reference_position, to_box(sp, moved))
+        assert _pairs(big.idx, x.shape[0]) == pairs_within(moved, h + skin) and not bool(big.did_buffer_overflow)
+
+
+def test_the_rebuild_rule_bounds_every_pair_s_approach():
+    """`may_have_closed_in` against the largest |d_i − d_j| of random displacements: it never
+    keeps a list where a pair closed in by more than the skin, and where every particle moves
+    the same way (a translation) it keeps it however far they move."""
+    from jaxsph.cell_list import may_have_closed_in
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        d = rng.normal(size=(rng.integers(2, 12), rng.integers(1, 4))) * rng.uniform(0.01, 1.0)
+        closest = np.max(np.linalg.norm(d[:, None, :] - d[None, :, :], axis=-1))
+        skin = rng.uniform(0.1, 2.0)
+        if closest > skin:
+            assert bool(may_have_closed_in(jnp.asarray(d), skin))
+    assert not bool(may_have_closed_in(jnp.full((50, 2), 3.0), 0.1))
 
 
 @pytest.mark.parametrize("squeeze,what", [(0.7, "rows"), (0.35, "cells")])
@@ -331,8 +356,8 @@ def test_a_crowded_update_says_it_overflowed_and_a_larger_allocation_holds(squee
     sp, neighbor_fn, x, nbrs = _tank_list()
     centre = jnp.mean(x, axis=0)
     crowded = centre + squeeze * (x - centre)
-    # Move the reference half a box away, so that the update rebuilds.
-    far = dataclasses.replace(nbrs, reference_position=nbrs.reference_position + 0.5)
+    # Move the reference away, so that the update rebuilds.
+    far = dataclasses.replace(nbrs, reference_position=far_reference(nbrs.reference_position, 0.5))
     out = neighbor_fn.update(to_box(sp, crowded), far)
     code = int(out.error.code)
     bit = {"rows": partition.PartitionErrorCode.NEIGHBOR_LIST_OVERFLOW,

@@ -201,7 +201,7 @@ def _dam_break_with_a_tight_list():
     nb = carry.nbrs
     rows, cells = 2 * nb.idx.shape[1] // 3, 2 * nb.cell_list_capacity // 3
     tight = dataclasses.replace(nb, idx=nb.idx[:, :rows], max_occupancy=rows, cell_list_capacity=cells,
-                                reference_position=nb.reference_position + 2.0)
+                                reference_position=js.neighbors.far_reference(nb.reference_position, 2.0))
     return scene, sim, params, carry, dataclasses.replace(carry, nbrs=tight)
 
 

@@ -158,7 +158,7 @@ def test_a_sweep_whose_list_overflows_runs_again_only_the_group_that_overflowed(
     nb = carries[1].nbrs
     rows, cells = 2 * nb.idx.shape[-1] // 3, 2 * nb.cell_list_capacity // 3
     tight = dataclasses.replace(nb, idx=nb.idx[..., :rows], max_occupancy=rows, cell_list_capacity=cells,
-                                reference_position=nb.reference_position + 2.0)
+                                reference_position=js.neighbors.far_reference(nb.reference_position, 2.0))
     t_end = 0.3 * scene.meta["time_scale"]
 
     class Counting:

@@ -19,7 +19,7 @@ import numpy as np
 from jaxsph._jax_md import partition
 from jaxsph.compiler import jit
 from jaxsph.integrators import Carry
-from jaxsph.neighbors import to_box
+from jaxsph.neighbors import far_reference, to_box
 from jaxsph.run.members import to_host
 from jaxsph.status import StatusFlag
 
@@ -41,10 +41,10 @@ def recover(sim, starts: list[Carry], stopped: list[Carry], n_steps: list, pendi
 @functools.lru_cache(maxsize=16)
 def _rebuild_program(sp):
     def rebuild(template, positions, half_box):
-        # The template's reference positions are moved half a box away so that jax-md's skin
-        # check fires and every list is built afresh from its member's positions (wrapped
+        # The template's reference positions are moved away (`far_reference`) so that the
+        # skin check fires and every list is built afresh from its member's positions (wrapped
         # into the box here, not by an eager call that would compile a program of its own).
-        far = dataclasses.replace(template, reference_position=template.reference_position + half_box[None, :])
+        far = dataclasses.replace(template, reference_position=far_reference(template.reference_position, half_box))
         return jax.vmap(lambda x: far.update(to_box(sp, x)))(positions)
 
     return jit(rebuild)

@@ -45,7 +45,9 @@ from jaxsph.compiler import jit
 from jaxsph.integrators import Carry, blank_carry, first_carry, make_step
 from jaxsph.kernels import get_kernel
 from jaxsph.model import State, as_device
-from jaxsph.neighbors import NeighborConfig, allocate, make_neighbor_fn, make_space, pair_geometry, to_box
+from jaxsph.cell_list import may_have_closed_in
+from jaxsph.neighbors import (NeighborConfig, allocate, far_reference, make_neighbor_fn, make_space, pair_geometry,
+                              to_box)
 from jaxsph.rhs import row_blocks
 from jaxsph.run import overflow
 from jaxsph.run.chunk import make_chunk
@@ -57,7 +59,7 @@ __all__ = ["Simulation", "make_simulation"]
 
 
 @functools.lru_cache(maxsize=32)
-def _chunk_program(model, terms, scheme, sp, rows, members, threshold_sq):
+def _chunk_program(model, terms, scheme, sp, rows, members, skin):
     """The compiled chunk loop of one run (``members`` None) or of one group of members.
 
     ``terms`` and ``scheme`` (the Model's registry entries) are part of the key, so that
@@ -70,16 +72,16 @@ def _chunk_program(model, terms, scheme, sp, rows, members, threshold_sq):
     box = np.asarray(sp.box, dtype=sp.dtype)  # a constant of the program (jnp.asarray would compile one)
 
     def update(nbrs, x):
-        # Every list of a vmapped group is rebuilt when any member's particles moved half the
-        # skin (lax.psum), so that the rebuild stays a real branch under vmap.
+        # Every list of a vmapped group is rebuilt when any member's particles may have closed
+        # in by the skin (lax.psum), so that the rebuild stays a real branch under vmap.
         xb = to_box(sp, x)
         d = jax.vmap(sp.displacement)(xb, nbrs.reference_position)
-        moved = jnp.max(jnp.sum(d * d, axis=-1)) > threshold_sq
+        moved = may_have_closed_in(d, skin)
         anyone = jax.lax.psum(moved.astype(jnp.int32), MEMBERS) > 0
 
         def rebuild(nb):
-            # Move the reference away by half a box so that jax-md's own check fires.
-            far = nb.reference_position + 0.5 * box[None, :].astype(nb.reference_position.dtype)
+            # Move the reference away (`far_reference`) so that the list's own check fires.
+            far = far_reference(nb.reference_position, 0.5 * box)
             return dataclasses.replace(nb, reference_position=far).update(xb)
 
         return jax.lax.cond(anyone, rebuild, lambda nb: nb, nbrs)
@@ -139,9 +141,9 @@ class Simulation:
     @property
     def chunk(self):
         """The compiled chunk loop (`make_chunk`) of this scene, from the `_chunk_program` cache."""
-        threshold_sq = (0.5 * self.neighbors.skin * self.h) ** 2 if self.members else None
+        skin = self.neighbors.skin * self.h if self.members else None
         return _chunk_program(self.model, model_terms(self.model), self.scheme, self.space, self.rows, self.members,
-                         threshold_sq)
+                              skin)
 
     @property
     def step(self):
