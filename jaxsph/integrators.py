@@ -148,11 +148,14 @@ def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry, part=None,
     rho_ratio = state.rho / params.rho0
     bad_density = fluid & ((rho_ratio < params.rho_min_ratio) | (rho_ratio > params.rho_max_ratio))
     bad_escape = escaped
-    if part is None:
-        limit = scheme.limit(model, params, state, own)
-    else:
-        limit = part.limit(lambda s, o: scheme.limit(model, params, s, o), state, own)
-    too_big = dt > params.dt_tolerance * limit
+    def limit_of(rule):
+        if part is None:
+            return rule(model, params, state, own)
+        return part.limit(lambda s, o: rule(model, params, s, o), state, own)
+
+    limit = limit_of(scheme.limit)
+    stable = limit if scheme.stable_limit is None else limit_of(scheme.stable_limit)
+    too_big = dt > params.dt_tolerance * stable
 
     # One pass over the particles for the status bits and the first particle to blame
     # (a reduction with two outputs; `neighbors.slot_sums`).

@@ -2,6 +2,8 @@
 against Martin & Moyce through the far-wall impact, the solver's counts in results and files,
 a failing solve as a status, and sweeps member by member."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -171,6 +173,42 @@ def test_a_solve_that_reaches_its_bound_stops_the_run_with_its_error():
     assert "the pressure solve reached Params.max_iterations without meeting Params.solver_tolerance" in message
     assert f"(the mean density error reached {err.status.value:.3g})" in message
     assert "the stability limits allow" in message
+
+
+def test_the_step_is_checked_against_the_velocity_limit_not_its_own_acceleration(small_dam64):
+    """DFSPH's status check holds the step just taken to its velocity (and viscous) limit at the
+    new state, without the body-force limit of the step's own acceleration, which sizes the
+    next step: with a step's largest acceleration at 1e6 m/s² the next dt is the force limit
+    0.25 sqrt(h/a), far below, and the check's bound is cfl_velocity·h/max(|v|, u_ref,
+    sqrt(g h))."""
+    from jaxsph.run.program import make_simulation
+
+    scene = small_dam64
+    sim = make_simulation(scene)
+    state, params = sim.prepare(scene.state, scene.params)
+    carry = sim.init(state, params)
+    own = dataclasses.replace(carry.scheme, accel=jnp.asarray(1e6, state.x.dtype))
+    scheme = sim.scheme
+    h, g = float(params.h), 9.81
+    speed = max(float(np.max(np.linalg.norm(np.asarray(carry.state.v)[np.asarray(state.kind) == js.FLUID], axis=1))),
+                float(params.u_ref), np.sqrt(g * h))
+    stable = float(scheme.stable_limit(scene.model, params, carry.state, own))
+    assert stable == pytest.approx(float(params.cfl_velocity) * h / speed, rel=1e-12)
+    nxt = float(scheme.limit(scene.model, params, carry.state, own))
+    assert nxt == pytest.approx(float(params.cfl_force) * np.sqrt(h / 1e6), rel=1e-12) and nxt < 0.1 * stable
+
+
+def test_a_fixed_step_past_the_velocity_limit_stops_the_run():
+    """A fixed dt of three times the velocity limit of the start (past ``dt_tolerance`` = 1.5)
+    stops the DFSPH dam break with `StatusFlag.TIMESTEP` at its first step."""
+    scene = js.scenes.dam_break(dx=1 / 8, scheme="dfsph")
+    params = scene.params
+    h = float(params.h)
+    speed = max(float(params.u_ref), np.sqrt(9.81 * h))
+    dt = 3.0 * float(params.cfl_velocity) * h / speed
+    with pytest.raises(js.SimulationError) as caught:
+        js.simulate(scene.replace(params=params.replace(dt=dt)), t_end=20 * dt, n_frames=2)
+    assert js.StatusFlag.TIMESTEP in caught.value.status.flags and caught.value.step == 0
 
 
 # ----------------------------------------------------------------------------- sweeps

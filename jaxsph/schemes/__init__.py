@@ -14,7 +14,10 @@ with a state of their own). It owns
 - which fields of its state are per particle (``particle_fields``: their names, None for
   every field), the others being of the whole run (counters, the last step's errors);
 - its right-hand side for `Simulation.rhs` and `Simulation.derivatives`;
-- its dt limit, ``limit(model, params, state, own)`` (a scalar);
+- its dt limit, ``limit(model, params, state, own)`` (a scalar): the next step's dt, and
+  the bound the status check holds the step just taken to (`StatusFlag.TIMESTEP` past
+  ``Params.dt_tolerance`` times it), unless the scheme gives that bound apart as
+  ``stable_limit`` (same signature);
 - the pressure it reports for a frame: ``frame(own)`` is what a frame keeps of its carry
   state beyond the `State` (None for a scheme whose pressure follows from ρ; arrays that
   keep ``own``'s leading axes, since a sweep's carry has a member axis), and
@@ -53,6 +56,7 @@ class Scheme:
     frame: Callable
     pressure: Callable
     check: Callable | None = None
+    stable_limit: Callable | None = None
     summary: Callable | None = None
     particle_fields: tuple | None = None
     mesh_ready: bool = False

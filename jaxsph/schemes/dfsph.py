@@ -132,7 +132,9 @@ def _rhs(model, sp, rows):
     return make_rhs(model, sp, rows, equation=None)
 
 
-def _limit(model, params, state, own):
+def _limit(model, params, state, own, force=True):
+    """The next step's dt (see the module docstring); without ``force``, the bound the status
+    check holds the step just taken to (`_stable_limit`)."""
     fluid = state.kind == FLUID
     speed2 = jnp.max(jnp.where(fluid, jnp.sum(state.v * state.v, axis=-1), 0.0))
     h = params.h
@@ -144,15 +146,26 @@ def _limit(model, params, state, own):
     dt = params.cfl_velocity * h / speed
     # The body-force limit with the largest acceleration of the last step (pressure included:
     # a dam break's first steps accelerate its free face at many g).
-    accel = jax.lax.stop_gradient(own.accel)
-    if model.gravity:
-        accel = jnp.maximum(accel, g)
-    dt = jnp.minimum(dt, params.cfl_force * jnp.sqrt(h / jnp.maximum(accel, floor)))
+    if force:
+        accel = jax.lax.stop_gradient(own.accel)
+        if model.gravity:
+            accel = jnp.maximum(accel, g)
+        dt = jnp.minimum(dt, params.cfl_force * jnp.sqrt(h / jnp.maximum(accel, floor)))
     for term in model_terms(model).present():
         own_limit = term.dt_limit(params, state.rho)
         if own_limit is not None:
             dt = jnp.minimum(dt, own_limit)
     return dt
+
+
+def _stable_limit(model, params, state, own):
+    """The bound of the step just taken (`StatusFlag.TIMESTEP`): `_limit` without its
+    body-force limit. That limit takes the largest acceleration of the step itself, which a
+    collision's pressure impulse can raise many times over within one step; it sizes the next
+    step, while the velocity limit at the new state already bounds how far the step moved a
+    particle. (A run of the a/33 dam break at a 0.4 h skin stopped at t = 0.72 s, the far-wall
+    impact, where the acceleration of the step cut that limit below the dt used over dt_tolerance.)"""
+    return _limit(model, params, state, own, force=False)
 
 
 def _frame(own):
@@ -297,5 +310,5 @@ def _make_advance(model, sp, rows, update, part=None):
 
 
 DFSPH = Scheme(name="dfsph", blank=_blank, make_advance=_make_advance, make_rhs=_rhs, limit=_limit, frame=_frame,
-               pressure=_pressure, check=_check, summary=_summary, particle_fields=("k", "k_divergence", "p"),
+               pressure=_pressure, check=_check, stable_limit=_stable_limit, summary=_summary, particle_fields=("k", "k_divergence", "p"),
                mesh_ready=True)
