@@ -115,8 +115,10 @@ def test_a_split_rollout_refuses_what_the_split_run_does_not_take():
         jax.vmap(lambda nu: js.rollout(tg, tg.params.replace(nu=nu), n_steps=2, mesh=1).x)(jnp.asarray([0.01, 0.02]))
 
 
+@pytest.mark.slow
 def test_a_rollout_on_a_mesh_of_one_device_is_the_rollout(tgv_small):
-    """On one device the split rollout (no halos) gives the plain rollout's frames."""
+    """On one device the split rollout (no halos) gives the plain rollout's frames (about
+    45 s, most of it compiling the split programs: in the slow tier)."""
     sc = tgv_small.replace(params=tgv_small.params.replace(dt=1e-3))
     solo = js.rollout(sc, n_steps=20, save_every=10)
     split = js.rollout(sc, n_steps=20, save_every=10, mesh=1)
