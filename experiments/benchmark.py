@@ -73,13 +73,13 @@ def _neighbor_update_time(scene, n_steps):
     """
     traj = js.rollout(scene, n_steps=n_steps, save_every=1)
     sim = js.make_simulation(scene)  # the configuration simulate uses
-    sp = sim.space
+    space = sim.space
     nbrs = sim.allocate(jnp.asarray(scene.state.x))
 
     @js.compiler.jit
     def updates(nb, xs):
         def body(n, x):
-            n = n.update(to_box(sp, x))
+            n = n.update(to_box(space, x))
             return n, n.idx[0, 0]
 
         return jax.lax.scan(body, nb, xs)
@@ -363,7 +363,7 @@ def bench_split(nx, n_steps, dim=2, seed=False, repeats=3):
     state, params = sim.prepare(scene.state, scene.params)
     split = slabs.SplitRun(scene, sim, devices)
     host = split.init(state, params)
-    dt = np.asarray(0.5 * float(host.limit), sim.dtype)
+    dt = np.asarray(0.5 * float(host.dt_stable), sim.dtype)
     params = params.replace(dt=dt)  # fixed steps: the chunk takes n_steps of dt
     n, t_far = np.int32(n_steps), np.asarray(1e9, sim.dtype)
     runs = {}

@@ -38,7 +38,7 @@ def drag_of(scene):
     """``drag(u) -> F_x`` at the end of an ``N_STEPS`` rollout with ``Params.u_in = u`` (a
     fixed dt of half the initial stability limit), differentiable in u."""
     sim = js.make_simulation(scene)
-    dt = 0.5 * float(sim.init(*sim.prepare(scene.state, scene.params)).limit)
+    dt = 0.5 * float(sim.init(*sim.prepare(scene.state, scene.params)).dt_stable)
     force = js.probes.rollout_body_force(scene, scene.meta["body"], N_STEPS)
     return lambda u: force(scene.params.replace(u_in=u, dt=dt))[0]
 

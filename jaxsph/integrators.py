@@ -30,7 +30,7 @@ __all__ = ["Carry", "blank_carry", "first_carry", "make_step", "retire", "update
 class Carry:
     """Loop carry: the state, the scheme's own state (`jaxsph.schemes`: WCSPH's cached
     derivatives), neighbour list, clock, status, the
-    stability limit of the state (the scheme's ``limit``, found by the step's status check;
+    stability limit of the state (the scheme's ``next_dt``, found by the step's status check;
     ``inf`` in a blank carry), the smallest and largest time step taken (``inf`` and 0
     before the first; kept by the run's chunk loop, `run.chunk.make_chunk`, not by the
     step), the number of fluid particles retired so far (`retire`), and the mass that
@@ -45,7 +45,7 @@ class Carry:
     status: jax.Array
     fail_step: jax.Array
     fail_particle: jax.Array
-    limit: jax.Array
+    dt_stable: jax.Array
     dt_min: jax.Array
     dt_max: jax.Array
     retired: jax.Array
@@ -53,9 +53,9 @@ class Carry:
     fail_value: jax.Array
 
 
-def update_neighbors(sp):
+def update_neighbors(space):
     """The list's own update: its skin check and, where it fires, a rebuild."""
-    return lambda nbrs, x: nbrs.update(to_box(sp, x))
+    return lambda nbrs, x: nbrs.update(to_box(space, x))
 
 
 def blank_carry(model, state, nbrs, zones: int = 0) -> Carry:
@@ -72,7 +72,7 @@ def blank_carry(model, state, nbrs, zones: int = 0) -> Carry:
         state=state, scheme=resolve(model).blank(model, state), nbrs=nbrs, t=full(()),
         step=full((), of=np.int32), status=full((), of=np.int32),
         fail_step=full((), -1, np.int32), fail_particle=full((), -1, np.int32),
-        limit=full((), np.inf), dt_min=full((), np.inf), dt_max=full(()), retired=full((), of=np.int32),
+        dt_stable=full((), np.inf), dt_min=full((), np.inf), dt_max=full(()), retired=full((), of=np.int32),
         crossed=full((zones,)), fail_value=full((), -np.inf),
     )
 
@@ -94,7 +94,7 @@ def _or_and_first(a, b):
     return a[0] | b[0], jnp.minimum(a[1], b[1])
 
 
-def retire(sp, state, params, retired, owned=None, total=None):
+def retire(space, state, params, retired, owned=None, total=None):
     """Retire the fluid particles outside the domain's non-periodic bounds: each becomes
     `PAD` (no mass, velocity 0, density ρ0; only fluid particles move, so it stays where it
     crossed), so that no sum, no dt rule and no check sees it again.
@@ -107,7 +107,7 @@ def retire(sp, state, params, retired, owned=None, total=None):
     summed over the mesh by ``total``.
     """
     fluid = state.kind == FLUID
-    domain = sp.domain
+    domain = space.domain
     if all(domain.periodic):
         return state, retired, jnp.zeros_like(fluid)
     lower = jnp.asarray(domain.lower, state.x.dtype)[None, :]
@@ -151,9 +151,9 @@ def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry, part=None,
     def limit_of(rule):
         if part is None:
             return rule(model, params, state, own)
-        return part.limit(lambda s, o: rule(model, params, s, o), state, own)
+        return part.mesh_dt(lambda s, o: rule(model, params, s, o), state, own)
 
-    limit = limit_of(scheme.limit)
+    limit = limit_of(scheme.next_dt)
     stable = limit if scheme.stable_limit is None else limit_of(scheme.stable_limit)
     too_big = dt > params.dt_tolerance * stable
 
@@ -188,7 +188,7 @@ def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry, part=None,
     return bits, particle, limit, value
 
 
-def make_step(model, sp, neighbor_update=None, rows=None, part=None):
+def make_step(model, space, neighbor_update=None, rows=None, part=None):
     """``step(carry, params, dt) -> carry``: one status-checked step of the Model's scheme.
 
     ``neighbor_update(nbrs, x) -> nbrs`` defaults to jax-md's update (`update_neighbors`);
@@ -198,10 +198,10 @@ def make_step(model, sp, neighbor_update=None, rows=None, part=None):
     fills the halo before the scheme steps, and the checks are the mesh's.
     """
     scheme = resolve(model)
-    update = neighbor_update or update_neighbors(sp)
-    advance = (scheme.make_advance(model, sp, rows, update) if part is None
-               else scheme.make_advance(model, sp, rows, update, part=part))
-    zone_step = zones.make_zone_step(model, sp, get_kernel(model.kernel, model.dim), eos_lib.equation(model.eos))
+    update = neighbor_update or update_neighbors(space)
+    advance = (scheme.make_advance(model, space, rows, update) if part is None
+               else scheme.make_advance(model, space, rows, update, part=part))
+    zone_step = zones.make_zone_step(model, space, get_kernel(model.kernel, model.dim), eos_lib.equation(model.eos))
 
     def step(carry, params, dt, active=True):
         """One step; with ``active`` False the carry is returned unchanged (batched loops run
@@ -213,12 +213,12 @@ def make_step(model, sp, neighbor_update=None, rows=None, part=None):
         if zone_step is not None:
             state, crossed, dry = zone_step(state, nbrs.idx, carry.crossed, params, carry.t + dt, dt)
         owned = None if part is None else part.owned(nbrs)
-        state, retired, escaped = retire(sp, state, params, carry.retired, owned, part and part.total)
+        state, retired, escaped = retire(space, state, params, carry.retired, owned, part and part.total)
         bits, particle, limit, value = _check(model, scheme, state, own, nbrs, params, dt, escaped, dry, part, owned)
         bits = jnp.where(active, bits, 0)
         proposed = dataclasses.replace(
             carry, state=state, scheme=own, nbrs=nbrs,
-            t=carry.t + dt, step=carry.step + 1, limit=limit.astype(carry.limit.dtype), retired=retired,
+            t=carry.t + dt, step=carry.step + 1, dt_stable=limit.astype(carry.dt_stable.dtype), retired=retired,
             crossed=crossed,
         )
         frozen = (carry.status != 0) | ~jnp.asarray(active)
@@ -232,8 +232,9 @@ def make_step(model, sp, neighbor_update=None, rows=None, part=None):
         )
         # A blank carry's limit (inf) is not kept: a failed first step (dt = 0) checked the
         # positions the carry holds, so its limit is theirs.
-        blank = jnp.isinf(carry.limit)
-        new = dataclasses.replace(new, nbrs=proposed.nbrs, limit=jnp.where(blank, proposed.limit, new.limit))
+        blank = jnp.isinf(carry.dt_stable)
+        new = dataclasses.replace(new, nbrs=proposed.nbrs,
+                                  dt_stable=jnp.where(blank, proposed.dt_stable, new.dt_stable))
         first = ~frozen & ((bits & FAILURE_MASK) != 0)
         return dataclasses.replace(
             new,

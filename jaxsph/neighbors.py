@@ -28,7 +28,8 @@ import warnings
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxsph._jax_md import partition, space
+from jaxsph._jax_md import partition
+from jaxsph._jax_md import space as md_space
 
 from jaxsph.cell_grid import CellGrid
 from jaxsph.cell_list import CellNeighborFns
@@ -37,7 +38,7 @@ from jaxsph.pairs import *  # noqa: F403 (the pair data of a list, re-exported: 
 from jaxsph.pairs import PairVec, pair_difference_rows
 from jaxsph.pairs import __all__ as _pair_names
 
-__all__ = ["BUILDS", "NeighborConfig", "NeighborFn", "SKIN", "Space", "allocate", "far_reference", "make_neighbor_fn",
+__all__ = ["BUILDS", "ListBuilder", "NeighborConfig", "SKIN", "Space", "allocate", "far_reference", "make_list_builder",
            "make_space", "to_box", *_pair_names]
 
 
@@ -114,9 +115,9 @@ def _make_space(domain, cutoff: float, dtype: str) -> Space:
     origin = np.where(periodic, lower, lower - pad)
     box = np.where(periodic, box, box + 2.0 * pad)
     if domain.any_periodic:
-        displacement, _ = space.periodic(jax.device_put(np.asarray(box, dtype)))
+        displacement, _ = md_space.periodic(jax.device_put(np.asarray(box, dtype)))
     else:
-        displacement, _ = space.free()
+        displacement, _ = md_space.free()
     return Space(displacement, tuple(origin.tolist()), tuple(box.tolist()), domain, pad, dtype)
 
 
@@ -162,7 +163,7 @@ SKIN = {1: 0.2, 2: 0.2, 3: 0.3}
 """The default skin per dimension (`NeighborConfig.skin` None)."""
 
 
-class NeighborFn:
+class ListBuilder:
     """Dense neighbour-list functions for one `Space` and cut-off (jax-md's or `cell_list`'s).
 
     jax-md makes new cell-list functions at every allocation. They are static fields of the
@@ -218,20 +219,20 @@ def _jax_md_build():
 
 
 @functools.lru_cache(maxsize=64)
-def make_neighbor_fn(sp: Space, r_cutoff: float, skin: float, capacity_multiplier: float,
-                     build: str = "cells") -> NeighborFn:
-    """The `NeighborFn` for pairs closer than ``r_cutoff + skin`` in ``sp``, built by ``build``
+def make_list_builder(space: Space, r_cutoff: float, skin: float, capacity_multiplier: float,
+                     build: str = "cells") -> ListBuilder:
+    """The `ListBuilder` for pairs closer than ``r_cutoff + skin`` in ``space``, built by ``build``
     (see `NeighborConfig`).
 
     Cached (64 geometries), so that repeated runs with the same geometry reuse the same
     functions and the compiled time loop is not rebuilt.
     """
     if build == "cells":
-        grid = CellGrid.make(sp.box, sp.domain.periodic, r_cutoff + skin)
-        return NeighborFn(CellNeighborFns(sp.displacement, grid, skin, capacity_multiplier))
-    return NeighborFn(partition.neighbor_list(
-        sp.displacement,
-        jnp.asarray(sp.box),
+        grid = CellGrid.make(space.box, space.domain.periodic, r_cutoff + skin)
+        return ListBuilder(CellNeighborFns(space.displacement, grid, skin, capacity_multiplier))
+    return ListBuilder(partition.neighbor_list(
+        space.displacement,
+        jnp.asarray(space.box),
         r_cutoff=r_cutoff,
         dr_threshold=skin,
         capacity_multiplier=capacity_multiplier,
@@ -239,10 +240,10 @@ def make_neighbor_fn(sp: Space, r_cutoff: float, skin: float, capacity_multiplie
     ))
 
 
-def allocate(neighbor_fn: NeighborFn, sp: Space, x, extra_capacity: int = 0, at_least: tuple[int, int] = (0, 0)):
+def allocate(list_builder: ListBuilder, space: Space, x, extra_capacity: int = 0, at_least: tuple[int, int] = (0, 0)):
     """Allocate a neighbour list for positions ``x`` (user coordinates) on the host (row and
     cell capacities at least ``at_least`` with the cell build)."""
-    return neighbor_fn.allocate(to_box(sp, np.asarray(x)), extra_capacity=extra_capacity, at_least=at_least)
+    return list_builder.allocate(to_box(space, np.asarray(x)), extra_capacity=extra_capacity, at_least=at_least)
 
 
 def far_reference(reference, half_box):
@@ -254,7 +255,7 @@ def far_reference(reference, half_box):
     return reference + odd[:, None] * jnp.asarray(half_box, reference.dtype)
 
 
-def to_box(sp: Space, x):
+def to_box(space: Space, x):
     """Positions relative to the neighbour box's lower corner (what jax-md expects); a host
     array stays on the host."""
-    return x - np.asarray(sp.origin, x.dtype)[None, :]
+    return x - np.asarray(space.origin, x.dtype)[None, :]

@@ -147,8 +147,8 @@ def _added(total, term):
     return term if total is None else total + term
 
 
-def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
-    """Build the right-hand side for ``model`` in the `Space` ``sp`` (see module docstring).
+def make_rhs(model, space, rows: RowBlocks | None = None, *, equation):
+    """Build the right-hand side for ``model`` in the `Space` ``space`` (see module docstring).
 
     ``equation``: the scheme's `eos.Equation` (pressure from ρ, its inverse for the walls,
     the sound speed of δ-SPH), handed in by the scheme (`jaxsph.schemes`); None leaves the
@@ -169,7 +169,7 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
     kernel = get_kernel(model.kernel, model.dim)
     terms = model_terms(model)
     wall_rows = rows.wall if rows is not None else None
-    open_domain = bool(getattr(getattr(sp, "domain", None), "zones", ()))
+    open_domain = bool(getattr(getattr(space, "domain", None), "zones", ()))
     fluid_rows = rows.fluid if rows is not None and terms.row_block else None
     moving_rows = rows.moving if rows is not None else None
     if fluid_rows is not None and moving_rows is not None:
@@ -181,7 +181,7 @@ def make_rhs(model, sp, rows: RowBlocks | None = None, *, equation):
         tile = tile_rows(n, k, x.shape[1], x.dtype.itemsize, terms)
 
         def pair_data(idx_rows, offset=None):
-            pairs = pair_geometry(sp, x, idx_rows, h, offset)
+            pairs = pair_geometry(space, x, idx_rows, h, offset)
             f_ab = jnp.where(pairs.mask, kernel.dw_dr_over_r(pairs.r, h), 0.0)
             w_ab = jnp.where(pairs.mask, kernel.w(pairs.r, h), 0.0) if terms.needs_w else None
             # A barrier for a backend that keeps it: the pair geometry stored once, not re-derived

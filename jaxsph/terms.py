@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -52,6 +52,7 @@ __all__ = [
     "Registry",
     "Shifting",
     "SurfaceTension",
+    "Term",
     "Viscosity",
     "WallCondition",
     "model_terms",
@@ -115,11 +116,13 @@ class Context:
 
 
 class Registry(dict):
-    """Option name → entry of one term family (a ``dict`` that refuses silent overwrites)."""
+    """Option name → entry of one term family (a ``dict`` that refuses silent overwrites and,
+    where it has an ``entry_type``, entries of another family's type)."""
 
-    def __init__(self, family: str, entries: dict):
+    def __init__(self, family: str, entries: dict, entry_type: type | None = None):
         super().__init__(entries)
         self.family = family
+        self.entry_type = entry_type
 
     def register(self, name: str, entry, *, replace: bool = False):
         """Add ``entry`` under ``name``; ``replace=True`` to change an existing one."""
@@ -127,6 +130,10 @@ class Registry(dict):
             raise ConfigError(f"terms.{self.family}: an option name must be a non-empty string, got {name!r}")
         if name in self and not replace:
             raise ConfigError(f"terms.{self.family}: {name!r} is registered already (pass replace=True)")
+        wanted = self.entry_type
+        if wanted is not None and not isinstance(entry, wanted):
+            raise ConfigError(f"terms.{self.family}: the entry for {name!r} must be a terms.{wanted.__name__}, "
+                              f"got {type(entry).__name__}")
         self[name] = entry
         return entry
 
@@ -134,8 +141,42 @@ class Registry(dict):
 # ----------------------------------------------------------------------------- contracts
 
 
+@runtime_checkable
+class Term(Protocol):
+    """What the right-hand side and the time-step rule ask of every term, whatever its family.
+
+    Attributes:
+      needs_w: the term reads the kernel values W_ab (``ctx.block.w``), so the pair data
+        carries them.
+      row_block: the term can evaluate a block of rows (``ctx.block``, starting at
+        ``ctx.block.pairs.start``), so that a scene's fluid block may be evaluated alone.
+      row_local: the term's value on a row depends only on that row's pairs and on
+        per-particle arrays, so the list may be evaluated in tiles of rows (`rhs.tile_rows`).
+    """
+
+    needs_w: bool
+    row_block: bool
+    row_local: bool
+
+    def dt_limit(self, params, rho) -> jax.Array | None:
+        """The term's own time-step limit (a scalar), or None."""
+
+
 @dataclasses.dataclass(frozen=True)
-class DensityMethod:
+class _Traits:
+    """The `Term` flags as keyword-only fields (False unless a family or an entry says so),
+    and no time-step limit of its own."""
+
+    needs_w: bool = dataclasses.field(default=False, kw_only=True)
+    row_block: bool = dataclasses.field(default=False, kw_only=True)
+    row_local: bool = dataclasses.field(default=False, kw_only=True)
+
+    def dt_limit(self, params, rho):
+        return None
+
+
+@dataclasses.dataclass(frozen=True)
+class DensityMethod(_Traits):
     """How ρ is obtained: ``summation(ctx) -> ρ [n]`` over all rows, or the continuity
     ``rate(ctx) -> dρ/dt [rows]`` over the rows of ``ctx.block``, with the velocity
     ``Model.density_velocity`` names: the one the particles move with (``ctx.v_move``) or
@@ -146,16 +187,10 @@ class DensityMethod:
     summation: Callable | None = None
     rate: Callable | None = None
     rate_pairs: Callable | None = None
-    needs_w: bool = False
-    row_block: bool = False
-    row_local: bool = False
-
-    def dt_limit(self, params, rho):
-        return None
 
 
 @dataclasses.dataclass(frozen=True)
-class Viscosity:
+class Viscosity(_Traits):
     """A viscosity form: ``pairs(ctx) -> PairVec`` of the evaluated rows.
 
     ``physical``: the form models a kinematic viscosity ``Params.nu``, so the viscous
@@ -172,9 +207,6 @@ class Viscosity:
     pairs: Callable
     physical: bool = False
     prepare: Callable | None = None
-    needs_w: bool = False
-    row_block: bool = False
-    row_local: bool = False
 
     def dt_limit(self, params, rho):
         if not self.physical:
@@ -184,37 +216,32 @@ class Viscosity:
 
 
 @dataclasses.dataclass(frozen=True)
-class SurfaceTension:
+class SurfaceTension(_Traits):
     """Surface tension as pair terms ``pairs(ctx) -> PairVec`` and/or a per-particle
-    ``acceleration(ctx) -> [n, d]``; ``dt_limit(params, rho)`` its own step limit (or None)."""
+    ``acceleration(ctx) -> [n, d]``; ``dt_rule(rho, params)`` its own step limit (or None)."""
 
     pairs: Callable | None = None
     acceleration: Callable | None = None
-    needs_w: bool = False
-    row_block: bool = False
-    row_local: bool = False
-    limit: Callable | None = None
+    dt_rule: Callable | None = None
 
     def dt_limit(self, params, rho):
-        return None if self.limit is None else self.limit(rho, params)
+        return None if self.dt_rule is None else self.dt_rule(rho, params)
 
 
 @dataclasses.dataclass(frozen=True)
-class WallCondition:
+class WallCondition(_Traits):
     """A wall condition of Adami's form: the wall pressure and density extrapolated from the
-    fluid, and ``ghost_velocity(v_wall, v_fluid)`` for the viscous terms (`jaxsph.walls`)."""
+    fluid, and ``ghost_velocity(v_wall, v_fluid)`` for the viscous terms (`jaxsph.walls`).
+    It reads W_ab and takes blocks of rows, row by row."""
 
     ghost_velocity: Callable
-    needs_w: bool = True
-    row_block: bool = True
-    row_local: bool = True
-
-    def dt_limit(self, params, rho):
-        return None
+    needs_w: bool = dataclasses.field(default=True, kw_only=True)
+    row_block: bool = dataclasses.field(default=True, kw_only=True)
+    row_local: bool = dataclasses.field(default=True, kw_only=True)
 
 
 @dataclasses.dataclass(frozen=True)
-class Shifting:
+class Shifting(_Traits):
     """A drift correction: ``shift(ctx) -> [n, d]`` carried to the next step,
     ``drift(v_half, shift, params, dt) -> v_move`` the velocity the particles then move with,
     and the optional extra stress ``stress_pairs(ctx) -> PairVec`` of moving with it."""
@@ -222,19 +249,13 @@ class Shifting:
     shift: Callable
     drift: Callable
     stress_pairs: Callable | None = None
-    needs_w: bool = False
-    row_block: bool = False
-    row_local: bool = False
-
-    def dt_limit(self, params, rho):
-        return None
 
 
 DENSITY = Registry("DENSITY", {
     "summation": DensityMethod(summation=forms.summation, needs_w=True, row_local=True),
     "continuity": DensityMethod(rate=forms.continuity, rate_pairs=forms.continuity_pairs, row_block=True, row_local=True),
     "continuity_divergence": DensityMethod(rate=forms.continuity_divergence, row_block=True, row_local=True),
-})
+}, DensityMethod)
 
 VISCOSITY = Registry("VISCOSITY", {
     "none": None,
@@ -244,20 +265,20 @@ VISCOSITY = Registry("VISCOSITY", {
     "morris": Viscosity(forms.morris, physical=True, row_block=True, row_local=True),
     "morris_normalised": Viscosity(forms.morris_normalised, physical=True, prepare=forms.morris_normaliser, row_block=True,
                                    row_local=True),
-})
+}, Viscosity)
 
 SURFACE_TENSION = Registry("SURFACE_TENSION", {
     "none": None,
-    "csf": SurfaceTension(acceleration=forms.csf, limit=surface_tension.capillary_dt),
-    "csf_laplacian": SurfaceTension(acceleration=forms.csf_laplacian, limit=surface_tension.capillary_dt),
+    "csf": SurfaceTension(acceleration=forms.csf, dt_rule=surface_tension.capillary_dt),
+    "csf_laplacian": SurfaceTension(acceleration=forms.csf_laplacian, dt_rule=surface_tension.capillary_dt),
     "cohesion": SurfaceTension(pairs=forms.cohesion, needs_w=True),
-})
+}, SurfaceTension)
 
 WALLS = Registry("WALLS", {
     "none": None,
     "no_slip": WallCondition(walls.no_slip_velocity),
     "free_slip": WallCondition(walls.free_slip_velocity),
-})
+}, WallCondition)
 
 # Keyed by ``Model.shifting``: "transport_velocity" (``Model.transport_velocity``), or the
 # form named by ``Model.particle_shifting`` (True is "fickian").
@@ -265,7 +286,7 @@ SHIFTING = Registry("SHIFTING", {
     "transport_velocity": Shifting(forms.transport_shift, forms.transport_drift, stress_pairs=forms.transport_stress),
     "fickian": Shifting(forms.concentration_gradient, forms.fickian_drift, row_local=True),
     "delta_plus": Shifting(forms.delta_plus_shift, forms.delta_plus_drift, needs_w=True, row_local=True),
-})
+}, Shifting)
 
 
 @dataclasses.dataclass(frozen=True)

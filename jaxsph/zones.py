@@ -226,9 +226,9 @@ def buffer_rows(zones, domain) -> int:
     return rows
 
 
-def make_zone_step(model, sp, kernel, equation):
+def make_zone_step(model, space, kernel, equation):
     """``zone_step(state, idx, crossed, params, t, dt) -> (state, crossed, dry)`` for the
-    zones of ``sp.domain`` (None without zones), run after the scheme's step to the time
+    zones of ``space.domain`` (None without zones), run after the scheme's step to the time
     ``t`` = t_n + dt: it drifts the buffers, sets their values, moves particles between kinds
     and refills the inflow lanes (see the module docstring). ``idx`` is the neighbour list of
     the new positions; ``crossed`` ``[Z]`` the mass through each zone's face so far; ``dry`` is
@@ -240,7 +240,7 @@ def make_zone_step(model, sp, kernel, equation):
     and the refill, with its search for free slots, runs only at a refill event."""
     from jaxsph.pairs import clamped, gather, gather_vector
 
-    domain = sp.domain
+    domain = space.domain
     zones = domain.zones
     if not zones:
         return None
@@ -255,7 +255,7 @@ def make_zone_step(model, sp, kernel, equation):
         real = rows < n
         at = clamped(rows, n)
         idx_rows = jnp.where(real[:, None], idx[at], n)
-        dx = sp.pair_displacement(x, idx_rows, x[at])
+        dx = space.pair_displacement(x, idx_rows, x[at])
         r2 = dx.dot(dx)
         in_list = idx_rows < n
         near = in_list & (r2 < h * h)
@@ -307,7 +307,7 @@ def make_zone_step(model, sp, kernel, equation):
                 x = jnp.where(own[:, None], x + dt * u_mid, x)
             else:
                 x = jnp.where(own[:, None], x + dt * v, x)
-        x = sp.wrap(x)
+        x = space.wrap(x)
         # Shepard averages at the drifted positions over the fluid neighbours and the
         # neighbours of the particle's own buffer nearer the face, so that the values the
         # fluid gives the buffer's first layers are carried on to the deeper ones.

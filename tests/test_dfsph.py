@@ -194,7 +194,7 @@ def test_the_step_is_checked_against_the_velocity_limit_not_its_own_acceleration
                 float(params.u_ref), np.sqrt(g * h))
     stable = float(scheme.stable_limit(scene.model, params, carry.state, own))
     assert stable == pytest.approx(float(params.cfl_velocity) * h / speed, rel=1e-12)
-    nxt = float(scheme.limit(scene.model, params, carry.state, own))
+    nxt = float(scheme.next_dt(scene.model, params, carry.state, own))
     assert nxt == pytest.approx(float(params.cfl_force) * np.sqrt(h / 1e6), rel=1e-12) and nxt < 0.1 * stable
 
 

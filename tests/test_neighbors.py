@@ -13,7 +13,7 @@ import jaxsph as js
 from jaxsph._jax_md import partition
 from jaxsph.cell_grid import CellGrid, run_counts, stable_order
 from jaxsph.cell_list import CellNeighborFns, host_build
-from jaxsph.neighbors import far_reference, make_neighbor_fn, make_space, to_box
+from jaxsph.neighbors import far_reference, make_list_builder, make_space, to_box
 
 
 def test_jaxsph_loads_only_jax_mds_space_and_partition_and_shares_them():
@@ -25,7 +25,7 @@ def test_jaxsph_loads_only_jax_mds_space_and_partition_and_shares_them():
         "loaded = sorted(m for m in sys.modules if m == 'jax_md' or m.startswith('jax_md.'))\n"
         "assert loaded == ['jax_md.dataclasses', 'jax_md.partition', 'jax_md.space', 'jax_md.util'], loaded\n"
         "import jax_md\n"
-        "assert jax_md.space is jaxsph.neighbors.space and jax_md.partition is jaxsph.cell_list.partition\n"
+        "assert jax_md.space is jaxsph.neighbors.md_space and jax_md.partition is jaxsph.cell_list.partition\n"
         "assert hasattr(jax_md, 'energy') and hasattr(jax_md, 'rigid_body')\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -75,14 +75,14 @@ def test_cells_build_lists_the_pairs_brute_force_finds_as_jax_md_does(case, dtyp
     lower, upper = np.asarray(domain.lower), np.asarray(domain.upper)
     x = _cloud(lower, upper, dx, seed=len(case))
     x = np.where(domain.periodic, lower + np.mod(x - lower, upper - lower), x)
-    sp = make_space(domain, h + skin, dtype)
-    xb = to_box(sp, jnp.asarray(x, dtype))
+    space = make_space(domain, h + skin, dtype)
+    xb = to_box(space, jnp.asarray(x, dtype))
     n = x.shape[0]
-    ours = make_neighbor_fn(sp, h, skin, 1.25, "cells").allocate(xb)
-    theirs = make_neighbor_fn(sp, h, skin, 1.25, "jax_md").allocate(xb)
+    ours = make_list_builder(space, h, skin, 1.25, "cells").allocate(xb)
+    theirs = make_list_builder(space, h, skin, 1.25, "jax_md").allocate(xb)
     assert not bool(ours.did_buffer_overflow)
     assert ours.idx.shape[1] >= theirs.idx.shape[1]  # jax-md's capacity rule, or more room (see below)
-    exact, tie = _brute_force(np.asarray(xb, float), sp.box, np.asarray(domain.periodic), h + skin)
+    exact, tie = _brute_force(np.asarray(xb, float), space.box, np.asarray(domain.periodic), h + skin)
     assert _pairs(ours.idx, n) - tie == exact - tie
     assert _pairs(ours.idx, n) == _pairs(theirs.idx, n)
     rows = np.asarray(ours.idx)
@@ -109,18 +109,18 @@ def test_every_split_of_the_cells_lists_the_pairs_brute_force_finds(split):
         lower, upper = np.asarray(domain.lower), np.asarray(domain.upper)
         x = _cloud(lower, upper, dx, seed=split)
         x = np.where(domain.periodic, lower + np.mod(x - lower, upper - lower), x)
-        sp = make_space(domain, h + skin, np.float32)
-        xb = to_box(sp, jnp.asarray(x, np.float32))
-        grid = CellGrid.make(sp.box, domain.periodic, h + skin, split)
+        space = make_space(domain, h + skin, np.float32)
+        xb = to_box(space, jnp.asarray(x, np.float32))
+        grid = CellGrid.make(space.box, domain.periodic, h + skin, split)
         if case in NARROW:
             assert 0 in grid.reach(), case  # an axis one cell wide
-        fns = CellNeighborFns(sp.displacement, grid, skin, 1.25)
+        fns = CellNeighborFns(space.displacement, grid, skin, 1.25)
         allocated = fns.allocate(xb)
         far = dataclasses.replace(allocated, reference_position=far_reference(allocated.reference_position, 10.0))
         rebuilt = jax.jit(fns.update)(xb, far)
         assert not bool(allocated.did_buffer_overflow) and not bool(rebuilt.did_buffer_overflow), case
         np.testing.assert_array_equal(rebuilt.idx, allocated.idx, err_msg=case)
-        exact, tie = _brute_force(np.asarray(xb, float), sp.box, np.asarray(domain.periodic), h + skin)
+        exact, tie = _brute_force(np.asarray(xb, float), space.box, np.asarray(domain.periodic), h + skin)
         assert _pairs(allocated.idx, len(x)) - tie == exact - tie, case
 
 
@@ -166,8 +166,8 @@ def test_the_default_skin_is_the_dimensions_and_a_given_one_is_kept(tgv_small):
     for neighbors, skin in ((None, 0.2), (js.NeighborConfig(skin=0.4), 0.4)):
         sim = js.make_simulation(tgv_small, neighbors)
         assert sim.neighbors.skin == skin
-        assert sim.neighbor_fn._fns.grid.cutoff == pytest.approx(h * (1 + skin))
-        assert sim.neighbor_fn._fns.skin == pytest.approx(skin * h)
+        assert sim.list_builder._fns.grid.cutoff == pytest.approx(h * (1 + skin))
+        assert sim.list_builder._fns.skin == pytest.approx(skin * h)
 
 
 @pytest.mark.parametrize("case", ["walled 2D", "thin periodic strip", "box 3D"])
@@ -181,10 +181,10 @@ def test_allocation_on_the_host_equals_measuring_then_building(case):
     lower, upper = np.asarray(domain.lower), np.asarray(domain.upper)
     x = _cloud(lower, upper, dx, seed=7)
     x = np.where(domain.periodic, lower + np.mod(x - lower, upper - lower), x)
-    sp = make_space(domain, h + skin, np.float32)
-    xb = to_box(sp, jnp.asarray(x, np.float32))
-    grid = CellGrid.make(sp.box, domain.periodic, h + skin)
-    one, two = (CellNeighborFns(sp.displacement, grid, skin, 1.25, host_entries=entries).allocate(xb, 3)
+    space = make_space(domain, h + skin, np.float32)
+    xb = to_box(space, jnp.asarray(x, np.float32))
+    grid = CellGrid.make(space.box, domain.periodic, h + skin)
+    one, two = (CellNeighborFns(space.displacement, grid, skin, 1.25, host_entries=entries).allocate(xb, 3)
                 for entries in (1 << 30, 0))
     assert (one.idx.shape, one.cell_list_capacity) == (two.idx.shape, two.cell_list_capacity)
     np.testing.assert_array_equal(one.idx, two.idx)
@@ -196,10 +196,10 @@ def test_the_host_build_gives_one_list_in_one_block_or_many_on_one_thread_or_two
     of about 64 rows on one thread and on two, give the same rows, largest count and density."""
     domain, dx = CASES["walled 2D"]
     h = 2.0 * dx
-    sp = make_space(domain, 1.3 * h, np.float32)
-    xb = np.asarray(to_box(sp, jnp.asarray(_cloud(np.asarray(domain.lower), np.asarray(domain.upper), dx, seed=3),
+    space = make_space(domain, 1.3 * h, np.float32)
+    xb = np.asarray(to_box(space, jnp.asarray(_cloud(np.asarray(domain.lower), np.asarray(domain.upper), dx, seed=3),
                                            np.float32)))
-    grid = CellGrid.make(sp.box, domain.periodic, 1.3 * h)
+    grid = CellGrid.make(space.box, domain.periodic, 1.3 * h)
     run = run_counts(grid, xb)
     stencil = len(grid.offsets())
     runs = [host_build(grid, xb, run, candidates, workers=workers)
@@ -219,22 +219,22 @@ def test_an_allocation_at_the_same_positions_hands_out_the_last_list_again():
     domain, dx = CASES["periodic 2D"]
     h = 2.0 * dx
     skin = 0.3 * h
-    sp = make_space(domain, h + skin, np.float32)
+    space = make_space(domain, h + skin, np.float32)
     x = _cloud(np.asarray(domain.lower), np.asarray(domain.upper), dx, seed=5)
     x = np.mod(x, 1.0).astype(np.float32)
-    grid = CellGrid.make(sp.box, domain.periodic, h + skin)
-    fns = CellNeighborFns(sp.displacement, grid, skin, 1.25)
-    first = fns.allocate(to_box(sp, x))
-    assert fns.allocate(to_box(sp, x.copy())) is first
+    grid = CellGrid.make(space.box, domain.periodic, h + skin)
+    fns = CellNeighborFns(space.displacement, grid, skin, 1.25)
+    first = fns.allocate(to_box(space, x))
+    assert fns.allocate(to_box(space, x.copy())) is first
     moved = x.copy()
     moved[0, 0] = np.float32(moved[0, 0] + 0.1 * dx)
-    other = fns.allocate(to_box(sp, moved))
+    other = fns.allocate(to_box(space, moved))
     assert other is not first
-    fresh = CellNeighborFns(sp.displacement, grid, skin, 1.25).allocate(to_box(sp, moved))
+    fresh = CellNeighborFns(space.displacement, grid, skin, 1.25).allocate(to_box(space, moved))
     np.testing.assert_array_equal(other.idx, fresh.idx)
-    wider = fns.allocate(to_box(sp, moved), at_least=(other.idx.shape[1] + 4, 0))
+    wider = fns.allocate(to_box(space, moved), at_least=(other.idx.shape[1] + 4, 0))
     assert wider is not other and wider.idx.shape[1] == other.idx.shape[1] + 4
-    assert fns.allocate(to_box(sp, moved), at_least=(other.idx.shape[1] + 4, 0)) is wider
+    assert fns.allocate(to_box(space, moved), at_least=(other.idx.shape[1] + 4, 0)) is wider
 
 
 def test_allocation_on_the_host_compiles_nothing():
@@ -243,11 +243,11 @@ def test_allocation_on_the_host_compiles_nothing():
 
     domain, dx = CASES["walled 2D"]
     h = 2.1 * dx  # a cut-off no other test allocates for
-    sp = make_space(domain, 1.3 * h, np.float32)
+    space = make_space(domain, 1.3 * h, np.float32)
     x = _cloud(np.asarray(domain.lower), np.asarray(domain.upper), dx, seed=11).astype(np.float32)
-    neighbor_fn = make_neighbor_fn(sp, h, 0.3 * h, 1.25, "cells")
+    list_builder = make_list_builder(space, h, 0.3 * h, 1.25, "cells")
     with CompileTimer() as timer:
-        nbrs = js.neighbors.allocate(neighbor_fn, sp, x)
+        nbrs = js.neighbors.allocate(list_builder, space, x)
     assert timer.count == 0
     assert nbrs.idx.shape[0] == len(x) and not bool(nbrs.did_buffer_overflow)
 
@@ -287,18 +287,18 @@ def test_a_list_allocated_on_a_lattice_holds_the_disordered_flow():
     domain = js.Domain((0.0, 0.0), (1.0, 1.0), (True, True))
     dx = 1 / 40
     h, skin = 2 * dx, 0.8 * dx
-    sp = make_space(domain, h + skin, np.float64)
+    space = make_space(domain, h + skin, np.float64)
     lattice = js.scenes.lattice([0.0, 0.0], [1.0, 1.0], dx)
     disordered = np.mod(lattice + np.random.default_rng(0).uniform(-0.3, 0.3, lattice.shape) * dx, 1.0)
     far = 0.5  # every other reference half a box away: the update rebuilds
     for build, overflows in (("jax_md", True), ("cells", False)):
-        neighbor_fn = make_neighbor_fn(sp, h, skin, 1.25, build)
-        nbrs = neighbor_fn.allocate(to_box(sp, jnp.asarray(lattice)))
+        list_builder = make_list_builder(space, h, skin, 1.25, build)
+        nbrs = list_builder.allocate(to_box(space, jnp.asarray(lattice)))
         assert not bool(nbrs.did_buffer_overflow)
-        moved = neighbor_fn.update(to_box(sp, jnp.asarray(disordered)),
+        moved = list_builder.update(to_box(space, jnp.asarray(disordered)),
                            dataclasses.replace(nbrs, reference_position=far_reference(nbrs.reference_position, far)))
         assert bool(moved.did_buffer_overflow) == overflows, build
-    exact, _ = _brute_force(np.asarray(to_box(sp, jnp.asarray(disordered))), sp.box, np.ones(2, bool), h + skin)
+    exact, _ = _brute_force(np.asarray(to_box(space, jnp.asarray(disordered))), space.box, np.ones(2, bool), h + skin)
     assert _pairs(moved.idx, lattice.shape[0]) == exact
 
 
@@ -307,9 +307,9 @@ def _tank_list(build="cells"):
     dx = 1 / 30
     h, skin = 2 * dx, 0.8 * dx
     x = _cloud([0.2, 0.2], [0.8, 0.8], dx, seed=3, jitter=0.1)
-    sp = make_space(domain, h + skin, np.float64)
-    neighbor_fn = make_neighbor_fn(sp, h, skin, 1.25, build)
-    return sp, neighbor_fn, jnp.asarray(x), neighbor_fn.allocate(to_box(sp, jnp.asarray(x)))
+    space = make_space(domain, h + skin, np.float64)
+    list_builder = make_list_builder(space, h, skin, 1.25, build)
+    return space, list_builder, jnp.asarray(x), list_builder.allocate(to_box(space, jnp.asarray(x)))
 
 
 def test_update_keeps_the_list_until_two_particles_may_have_closed_in_by_the_skin():
@@ -317,12 +317,12 @@ def test_update_keeps_the_list_until_two_particles_may_have_closed_in_by_the_ski
     is kept, and it still holds every pair inside h. Moved by 1.05 skin, or two particles
     moved 0.55 skin each in opposite directions (jax-md's rule would rebuild at 0.5), the
     list is rebuilt: the pairs of the moved positions, as a brute-force search finds them."""
-    sp, neighbor_fn, x, nbrs = _tank_list()
-    update = jax.jit(lambda nb, x: neighbor_fn.update(to_box(sp, x), nb))
+    space, list_builder, x, nbrs = _tank_list()
+    update = jax.jit(lambda nb, x: list_builder.update(to_box(space, x), nb))
     h, skin = 2 / 30, 0.8 / 30
 
     def pairs_within(positions, cutoff):
-        return _brute_force(np.asarray(to_box(sp, positions)), sp.box, np.zeros(2, bool), cutoff)[0]
+        return _brute_force(np.asarray(to_box(space, positions)), space.box, np.zeros(2, bool), cutoff)[0]
 
     kept_x = x.at[0, 0].add(0.95 * skin)
     kept = update(nbrs, kept_x)
@@ -331,7 +331,7 @@ def test_update_keeps_the_list_until_two_particles_may_have_closed_in_by_the_ski
     assert pairs_within(kept_x, h) <= _pairs(kept.idx, x.shape[0])
     for moved in (x.at[0, 0].add(1.05 * skin), x.at[0, 0].add(0.55 * skin).at[1, 0].add(-0.55 * skin)):
         big = update(nbrs, moved)
-        np.testing.assert_array_equal(big.reference_position, to_box(sp, moved))
+        np.testing.assert_array_equal(big.reference_position, to_box(space, moved))
         assert _pairs(big.idx, x.shape[0]) == pairs_within(moved, h + skin) and not bool(big.did_buffer_overflow)
 
 
@@ -353,19 +353,19 @@ def test_the_rebuild_rule_bounds_every_pair_s_approach():
 
 @pytest.mark.parametrize("squeeze,what", [(0.7, "rows"), (0.35, "cells")])
 def test_a_crowded_update_says_it_overflowed_and_a_larger_allocation_holds(squeeze, what):
-    sp, neighbor_fn, x, nbrs = _tank_list()
+    space, list_builder, x, nbrs = _tank_list()
     centre = jnp.mean(x, axis=0)
     crowded = centre + squeeze * (x - centre)
     # Move the reference away, so that the update rebuilds.
     far = dataclasses.replace(nbrs, reference_position=far_reference(nbrs.reference_position, 0.5))
-    out = neighbor_fn.update(to_box(sp, crowded), far)
+    out = list_builder.update(to_box(space, crowded), far)
     code = int(out.error.code)
     bit = {"rows": partition.PartitionErrorCode.NEIGHBOR_LIST_OVERFLOW,
            "cells": partition.PartitionErrorCode.CELL_LIST_OVERFLOW}[what]
     assert bool(out.did_buffer_overflow) and code & int(bit)
-    grown = neighbor_fn.allocate(to_box(sp, crowded))
+    grown = list_builder.allocate(to_box(space, crowded))
     assert not bool(grown.did_buffer_overflow)
-    exact, _ = _brute_force(np.asarray(to_box(sp, crowded)), sp.box, np.zeros(2, bool), 2 / 30 + 0.8 / 30)
+    exact, _ = _brute_force(np.asarray(to_box(space, crowded)), space.box, np.zeros(2, bool), 2 / 30 + 0.8 / 30)
     assert _pairs(grown.idx, x.shape[0]) == exact
 
 
@@ -392,13 +392,13 @@ def test_pair_displacement_is_the_minimum_image_of_jax_mds_displacement(case):
     difference (jax-md's wraps those too, by the padded box: no pair of a list is that far
     apart, but these random pairs are)."""
     domain, dx = CASES[case]
-    sp = make_space(domain, 2 * dx, np.float32)
-    x = jnp.asarray(to_box(sp, jnp.asarray(_cloud(domain.lower, domain.upper, dx, seed=3), jnp.float32)))
+    space = make_space(domain, 2 * dx, np.float32)
+    x = jnp.asarray(to_box(space, jnp.asarray(_cloud(domain.lower, domain.upper, dx, seed=3), jnp.float32)))
     n = x.shape[0]
     idx = jnp.asarray(np.random.default_rng(4).integers(0, n, (n, 7)), jnp.int32)
-    ours = np.asarray(sp.pair_displacement(x, idx).array())  # [n, d, k]
-    theirs = np.asarray(jax.vmap(jax.vmap(sp.displacement, (None, 0)), (0, 0))(x, x[idx]))  # [n, k, d]
-    half = 0.5 * np.asarray(sp.box)[None, :, None]
+    ours = np.asarray(space.pair_displacement(x, idx).array())  # [n, d, k]
+    theirs = np.asarray(jax.vmap(jax.vmap(space.displacement, (None, 0)), (0, 0))(x, x[idx]))  # [n, k, d]
+    half = 0.5 * np.asarray(space.box)[None, :, None]
     periodic = np.asarray(domain.periodic)[None, :, None]
     np.testing.assert_allclose(np.where(periodic, ours, 0.0), np.where(periodic, np.swapaxes(theirs, 1, 2), 0.0),
                                rtol=0, atol=2e-7)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import jaxsph as js
-from jaxsph.neighbors import make_neighbor_fn, make_space, pair_geometry, to_box
+from jaxsph.neighbors import make_list_builder, make_space, pair_geometry, to_box
 from jaxsph.scenes import lattice
 from conftest import NEIGHBORS, term_acceleration
 
@@ -22,20 +22,20 @@ def _periodic_lattice(nx, h_over_dx, kernel, jitter=0.0, seed=0):
         x = (x + np.random.default_rng(seed).uniform(-jitter, jitter, x.shape) * dx) % 1.0
     h = h_over_dx * dx
     domain = js.Domain((0.0, 0.0), (1.0, 1.0), (True, True))
-    sp = make_space(domain, 1.25 * h, np.float64)
-    neighbor_fn = make_neighbor_fn(sp, h, 0.25 * h, 1.5)
+    space = make_space(domain, 1.25 * h, np.float64)
+    list_builder = make_list_builder(space, h, 0.25 * h, 1.5)
     xj = jnp.asarray(x)
-    nbrs = neighbor_fn.allocate(to_box(sp, xj))
-    return xj, nbrs.idx, h, sp, dx
+    nbrs = list_builder.allocate(to_box(space, xj))
+    return xj, nbrs.idx, h, space, dx
 
 
 @pytest.mark.parametrize("name,h_over_dx,tol", [("cubic_spline", 2.0, 0.01), ("wendland_c2", 4.0, 0.002),
                                                  ("quintic_spline", 3.0, 0.001)])
 def test_summation_density_on_a_lattice(name, h_over_dx, tol):
     k = js.kernels.get_kernel(name, 2)
-    x, idx, h, sp, dx = _periodic_lattice(20, h_over_dx, k)
+    x, idx, h, space, dx = _periodic_lattice(20, h_over_dx, k)
     m = jnp.full(x.shape[0], 1000.0 * dx * dx)
-    pairs = pair_geometry(sp.displacement, x, idx, h)
+    pairs = pair_geometry(space.displacement, x, idx, h)
     rho = js.density.density_summation(pairs, m, k, h)
     assert float(jnp.max(jnp.abs(rho / 1000.0 - 1.0))) < tol
 
@@ -43,11 +43,11 @@ def test_summation_density_on_a_lattice(name, h_over_dx, tol):
 def test_continuity_forms_vanish_for_uniform_motion_and_match_divergence():
     # h = 4·dx = 1/12: the kernel's smoothing error on sin(2πx) is about (2πh)²/20 ≈ 1 %.
     k = js.kernels.wendland_c2(2)
-    x, idx, h, sp, dx = _periodic_lattice(48, 4.0, k)
+    x, idx, h, space, dx = _periodic_lattice(48, 4.0, k)
     n = x.shape[0]
     m = jnp.full(n, dx * dx)
     rho = jnp.ones(n)
-    pairs = pair_geometry(sp.displacement, x, idx, h)
+    pairs = pair_geometry(space.displacement, x, idx, h)
     grad_w = pairs.dx * jnp.where(pairs.mask, k.dw_dr_over_r(pairs.r, h), 0.0)
     uniform = jnp.tile(jnp.asarray([[0.3, -0.7]]), (n, 1))
     assert float(jnp.max(jnp.abs(js.density.continuity_rate(pairs, grad_w, m, uniform)))) < 1e-12
@@ -61,7 +61,7 @@ def test_continuity_forms_vanish_for_uniform_motion_and_match_divergence():
 
 def test_gradient_forms_of_a_linear_and_a_periodic_field():
     k = js.kernels.wendland_c2(2)
-    x, idx, h, sp, dx = _periodic_lattice(48, 4.0, k)
+    x, idx, h, space, dx = _periodic_lattice(48, 4.0, k)
     n = x.shape[0]
     m = jnp.full(n, dx * dx)
     rho = jnp.ones(n)
@@ -69,28 +69,28 @@ def test_gradient_forms_of_a_linear_and_a_periodic_field():
     exact = np.stack([2 * math.pi * np.cos(2 * math.pi * x[:, 0]) * np.cos(2 * math.pi * x[:, 1]),
                       -2 * math.pi * np.sin(2 * math.pi * x[:, 0]) * np.sin(2 * math.pi * x[:, 1])], 1)
     for grad in (js.interpolate.gradient, js.interpolate.gradient_difference):
-        g = np.asarray(grad(sp.displacement, x, idx, m, rho, f, k, h))
+        g = np.asarray(grad(space.displacement, x, idx, m, rho, f, k, h))
         assert np.max(np.abs(g - exact)) < 0.02 * 2 * math.pi
     # The difference form is exact for a constant field even on a disordered set.
-    xd, idxd, h, sp, dx = _periodic_lattice(48, 4.0, k, jitter=0.3)
+    xd, idxd, h, space, dx = _periodic_lattice(48, 4.0, k, jitter=0.3)
     const = jnp.full(n, 5.0)
-    g0 = js.interpolate.gradient_difference(sp.displacement, xd, idxd, m, rho, const, k, h)
+    g0 = js.interpolate.gradient_difference(space.displacement, xd, idxd, m, rho, const, k, h)
     assert float(jnp.max(jnp.abs(g0))) == 0.0
 
 
 def test_interpolation_reproduces_fields():
     # h = 4/60: the smoothing error on cos(2πx) is about (2πh)²·0.035 ≈ 0.6 %.
     k = js.kernels.wendland_c2(2)
-    x, idx, h, sp, dx = _periodic_lattice(60, 4.0, k)
+    x, idx, h, space, dx = _periodic_lattice(60, 4.0, k)
     n = x.shape[0]
     m = jnp.full(n, dx * dx)
     rho = jnp.ones(n)
     pts = jnp.asarray(np.random.default_rng(1).uniform(0.0, 1.0, (50, 2)))
     f = jnp.cos(2 * math.pi * x[:, 0])
-    got = js.interpolate.interpolate(pts, x, m, rho, f, k, h, displacement=sp.displacement, block=16)
+    got = js.interpolate.interpolate(pts, x, m, rho, f, k, h, displacement=space.displacement, block=16)
     assert np.max(np.abs(np.asarray(got) - np.cos(2 * math.pi * np.asarray(pts[:, 0])))) < 0.01
     two = jnp.stack([f, 2 * f], 1)
-    got2 = js.interpolate.interpolate(pts, x, m, rho, two, k, h, displacement=sp.displacement, shepard=True)
+    got2 = js.interpolate.interpolate(pts, x, m, rho, two, k, h, displacement=space.displacement, shepard=True)
     np.testing.assert_allclose(np.asarray(got2[:, 1]), 2 * np.asarray(got2[:, 0]), rtol=1e-12)
     # Shepard normalisation makes a constant exact, even at a cut-off support (free space).
     far = js.interpolate.interpolate(jnp.asarray([[1.0 + 0.2 * h, 0.5]]), x, m, rho, jnp.full(n, 3.0), k, h,

@@ -247,7 +247,7 @@ def test_a_run_whose_list_overflows_goes_on_and_matches_an_ample_list(fixed):
     at its own positions (float64): the same steps to the same time, the same state."""
     scene, sim, params, carry, tight = _dam_break_with_a_tight_list()
     t_end = 0.3 * scene.meta["time_scale"]
-    dt, n = float(carry.limit), 400
+    dt, n = float(carry.dt_stable), 400
     if fixed:
         n = int(np.ceil(t_end / dt))
         dt = t_end / n
@@ -297,13 +297,13 @@ def test_a_carry_holds_the_stability_limit_of_its_state(tgv_small):
         return float(stable_dt(sim.model, params, s.rho, s.v, carry.scheme.acc, s.kind))
 
     first = sim.init(state, params)
-    dt = 0.5 * float(first.limit)  # a given step: seven of them, whatever the frame time
+    dt = 0.5 * float(first.dt_stable)  # a given step: seven of them, whatever the frame time
     fixed = params.replace(dt=jnp.asarray(dt))
     later = sim.chunk(first, fixed, jnp.asarray(dt), jnp.int32(7), jnp.asarray(1.0))
     assert int(later.status) == 0 and int(later.step) == 7
     for carry in (first, later):
-        assert float(carry.limit) == pytest.approx(direct(carry), rel=1e-12)
-    assert float(later.limit) != float(first.limit)
+        assert float(carry.dt_stable) == pytest.approx(direct(carry), rel=1e-12)
+    assert float(later.dt_stable) != float(first.dt_stable)
     # One initial density above the bound: the first check fails and the state stays the
     # initial one, whose limit (with its accelerations) the failure reports.
     model = tgv_small.model.replace(density="continuity")
@@ -492,7 +492,7 @@ def test_adaptive_interval_that_does_not_end_within_its_bound_stops_with_the_ste
     sim = js.make_simulation(adaptive)
     state, params = sim.prepare(adaptive.state, adaptive.params)
     carry = sim.init(state, params)
-    limit = float(carry.limit)
+    limit = float(carry.dt_stable)
     out = sim.chunk(carry, params, jnp.asarray(0.0), jnp.int32(3), jnp.asarray(10.0 * limit))
     assert int(out.status) == int(js.StatusFlag.STEP_LIMIT) and int(out.step) == 3
     assert not js.Status(int(out.status)).ok and "did not reach the frame time" in js.Status(int(out.status)).message

@@ -16,7 +16,7 @@ from jaxsph._jax_md import partition
 from jaxsph.run import member_params
 from jaxsph.run.driver import Group, drive
 from jaxsph.run import overflow
-from jaxsph.run.members import Members
+from jaxsph.run.members import MemberGroups
 from jaxsph.run.program import make_simulation
 from jaxsph.status import StatusFlag
 
@@ -121,7 +121,7 @@ def test_a_sweeps_regrowth_grows_only_what_overflowed(tgv_small):
     cells get a quarter more room, the rows keep theirs (where the stopped states need no
     more), and every member's list is rebuilt where it goes on from without overflowing,
     the overflow cleared and the group still to run."""
-    members = Members(2)
+    members = MemberGroups(2)
     params = member_params(tgv_small.params, nu=NU)
     sim = make_simulation(tgv_small.replace(params=jax.tree_util.tree_map(lambda a: a[0], params)), members=members)
     state, _ = sim.prepare(tgv_small.state, tgv_small.params)
@@ -149,7 +149,7 @@ def test_a_sweep_whose_list_overflows_runs_again_only_the_group_that_overflowed(
     (the same steps to the same time, the same state)."""
     scene = js.scenes.dam_break(dx=1 / 10, dtype=np.float64)
     params = member_params(scene.params, alpha=[0.05, 0.1])
-    members = Members(1)
+    members = MemberGroups(1)
     sim = make_simulation(scene.replace(params=jax.tree_util.tree_map(lambda a: a[0], params)), members=members)
     state, _ = sim.prepare(scene.state, scene.params)
     nbrs = sim.allocate(state.x)
@@ -177,7 +177,7 @@ def test_a_sweep_whose_list_overflows_runs_again_only_the_group_that_overflowed(
     def run(second):
         groups = []
         for carry, p in ((carries[0], per_group[0]), (second, per_group[1])):
-            dt, n = members.shard((np.asarray(carries[0].limit, np.float64), np.full(1, 400, np.int32)))
+            dt, n = members.shard((np.asarray(carries[0].dt_stable, np.float64), np.full(1, 400, np.int32)))
             groups.append(Group(carry, p, dt, n))
         counting = Counting()
         ends, regrowths = drive(counting, groups, [t_end])
@@ -196,7 +196,7 @@ def test_a_sweep_whose_list_overflows_runs_again_only_the_group_that_overflowed(
 
 @pytest.mark.slow
 def test_a_vectorised_group_goes_on_where_one_member_overflowed_and_the_other_had_finished():
-    """Two members of the a/10 dam break (float64) as one vmapped group (``Members(2)``), a
+    """Two members of the a/10 dam break (float64) as one vmapped group (``MemberGroups(2)``), a
     stiff one and a soft one that takes a quarter of its steps, with rows cut to six slots
     above the fullest row of the start: the stiff member's list overflows after the soft one
     has reached the frame. The group goes on from there: the soft member takes no step more,
@@ -205,7 +205,7 @@ def test_a_vectorised_group_goes_on_where_one_member_overflowed_and_the_other_ha
     scene = js.scenes.dam_break(dx=1 / 10, dtype=np.float64)
     stiffness = float(scene.params.stiffness)
     params = member_params(scene.params, stiffness=[16.0 * stiffness, stiffness])
-    members = Members(2)
+    members = MemberGroups(2)
     sim = make_simulation(scene.replace(params=jax.tree_util.tree_map(lambda a: a[0], params)),
                           js.NeighborConfig(skin=0.3), members=members)
     state, _ = sim.prepare(scene.state, scene.params)
@@ -215,7 +215,7 @@ def test_a_vectorised_group_goes_on_where_one_member_overflowed_and_the_other_ha
     rows = int(np.max(np.sum(np.asarray(nb.idx) < state.n, axis=-1))) + 6
     tight = dataclasses.replace(nb, idx=nb.idx[..., :rows], max_occupancy=rows)
     t_end = scene.meta["time_scale"]
-    dt, n = members.shard((np.asarray(carry.limit, np.float64), np.full(2, 4000, np.int32)))
+    dt, n = members.shard((np.asarray(carry.dt_stable, np.float64), np.full(2, 4000, np.int32)))
     returned = []
 
     class Recording:

@@ -67,7 +67,7 @@ def test_the_viscous_time_step_limit_belongs_to_the_physical_forms(tgv_small):
     limits = []
     for sim in (physical, artificial):
         state, params = sim.prepare(sc.state, sc.params)
-        limits.append(float(sim.init(state, params).limit))
+        limits.append(float(sim.init(state, params).dt_stable))
     h = float(sc.params.h)
     assert limits[0] == pytest.approx(float(sc.params.cfl_viscous) * h * h / 10.0, rel=1e-12)
     assert limits[1] > 10 * limits[0]
@@ -81,6 +81,26 @@ def test_a_registry_refuses_a_silent_overwrite(monkeypatch):
     assert js.terms.VISCOSITY["mine"].pairs is _damping
     with pytest.raises(js.ConfigError, match="non-empty string"):
         js.terms.VISCOSITY.register("", js.terms.Viscosity(_damping))
+    with pytest.raises(js.ConfigError, match="the entry for 'other' must be a terms.Viscosity, got DensityMethod"):
+        js.terms.VISCOSITY.register("other", js.terms.DensityMethod(rate=_continuity_by_rows))
+    assert "other" not in js.terms.VISCOSITY
+
+
+def test_every_registered_term_keeps_the_term_contract():
+    """Each entry of each family satisfies `terms.Term`: its flags are booleans and its own
+    time-step limit is None or a positive scalar at the dam break's Params."""
+    scene = js.scenes.dam_break(dx=1.0 / 8)
+    rho = jax.numpy.full(4, float(scene.params.rho0), jax.numpy.float32)
+    families = (js.terms.DENSITY, js.terms.VISCOSITY, js.terms.SURFACE_TENSION, js.terms.WALLS, js.terms.SHIFTING)
+    for family in families:
+        for name, entry in family.items():
+            if entry is None:
+                continue
+            assert isinstance(entry, js.terms.Term), (family.family, name)
+            assert isinstance(entry, family.entry_type), (family.family, name)
+            assert all(isinstance(getattr(entry, f), bool) for f in ("needs_w", "row_block", "row_local")), name
+            limit = entry.dt_limit(scene.params.replace(nu=1e-6, sigma=0.07), rho)
+            assert limit is None or float(limit) > 0.0, (family.family, name, limit)
 
 
 def _continuity_by_rows(ctx):

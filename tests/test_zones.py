@@ -178,7 +178,7 @@ def test_drag_gradient_with_respect_to_the_inflow_speed_matches_central_differen
 
     scene = js.scenes.cylinder_channel(12, dtype=np.float64)
     sim = js.make_simulation(scene)
-    dt = 0.5 * float(sim.init(*sim.prepare(scene.state, scene.params)).limit)
+    dt = 0.5 * float(sim.init(*sim.prepare(scene.state, scene.params)).dt_stable)
     force = js.probes.rollout_body_force(scene, scene.meta["body"], 20)
 
     def drag(u):

@@ -4,7 +4,7 @@
     program.py     make_simulation -> Simulation: space, neighbour functions, first carry,
                    compiled chunk loop of a scene (the compiled-program cache)
     chunk.py       make_chunk: the loop of one frame interval (fixed or adaptive steps)
-    members.py     Members, local_mesh: a sweep's groups of members and their devices
+    members.py     MemberGroups, local_mesh: a sweep's groups of members and their devices
     overflow.py    recover: how a run goes on after a neighbour-list overflow
     driver.py      drive: the host loop over frame intervals (chunks, overflow regrowth,
                    status) with observers (frame store, progress bar)
@@ -20,12 +20,12 @@
 """
 
 from jaxsph.neighbors import NeighborConfig
-from jaxsph.run.members import Members
+from jaxsph.run.members import MemberGroups
 from jaxsph.run.program import Simulation, make_simulation
 from jaxsph.run.rollout import rollout
 from jaxsph.run.simulate import simulate
 from jaxsph.run.sweep import member_params, sweep
 from jaxsph.run.validate import validate
 
-__all__ = ["Members", "NeighborConfig", "Simulation", "make_simulation", "member_params", "rollout", "simulate",
+__all__ = ["MemberGroups", "NeighborConfig", "Simulation", "make_simulation", "member_params", "rollout", "simulate",
            "sweep", "validate"]

@@ -20,7 +20,7 @@ def make_chunk(step, axis_name=None, adaptive_dt=False):
 
     Fixed step: ``n_steps`` steps of ``dt``. With ``adaptive_dt``: before each step, dt is
     the time left to ``t_frame`` spread evenly over the fewest steps within the carry's
-    stability limit (``Carry.limit``, which the step's status check found), so the last
+    stability limit (``Carry.dt_stable``, which the step's status check found), so the last
     step lands on the frame time; ``n_steps`` is a bound, and an interval that does not
     end within it sets `StatusFlag.STEP_LIMIT`. A member whose ``Params.dt`` is positive
     still takes ``n_steps`` steps of ``dt``.
@@ -66,7 +66,7 @@ def make_chunk(step, axis_name=None, adaptive_dt=False):
             # The time left, spread evenly over the fewest steps within the current limit; a
             # positive Params.dt keeps the fixed step.
             left = t_frame - cr.t
-            count = jnp.maximum(jnp.ceil(left / cr.limit), 1.0)
+            count = jnp.maximum(jnp.ceil(left / cr.dt_stable), 1.0)
             given = params.dt > 0
             step_dt = jnp.where(given, dt, left / count).astype(cr.t.dtype)
             last = jnp.where(given, i + 1 >= n_steps, count <= 1.0)

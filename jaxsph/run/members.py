@@ -1,4 +1,4 @@
-"""How a sweep's members are grouped and placed: `Members` (members per device, the mesh),
+"""How a sweep's members are grouped and placed: `MemberGroups` (members per device, the mesh),
 `local_mesh` (one axis over the devices, `jax.sharding`: under `jax.distributed` those of
 every process) and `to_host` (member arrays back to every process)."""
 
@@ -11,7 +11,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-__all__ = ["AXIS", "MEMBERS", "Members", "local_mesh", "to_host"]
+__all__ = ["AXIS", "MEMBERS", "MemberGroups", "local_mesh", "to_host"]
 
 AXIS = "batch"
 """The mesh axis a sweep's members are split over."""
@@ -20,7 +20,7 @@ MEMBERS = "members"
 
 
 @dataclasses.dataclass(frozen=True)
-class Members:
+class MemberGroups:
     """How a sweep groups its members: ``width`` per device of ``mesh`` (None: one device)."""
 
     width: int = 1

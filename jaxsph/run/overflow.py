@@ -30,22 +30,22 @@ def recover(sim, starts: list[Carry], stopped: list[Carry], n_steps: list, pendi
     """The carries, step counts and pending flags a frame interval goes on with after an
     overflow: ``starts`` are the groups' carries at the interval's start, ``stopped`` what
     their chunks returned, ``n_steps`` their step bounds (see the module docstring)."""
-    if sim.members is None and sim.neighbor_fn.allocates_at_least:
+    if sim.members is None and sim.list_builder.allocates_at_least:
         left = [n - (c.step - s.step) for n, c, s in zip(n_steps, stopped, starts)]
         return resume(sim, stopped), left, pending
-    if sim.members is not None and sim.neighbor_fn.allocates_at_least:
+    if sim.members is not None and sim.list_builder.allocates_at_least:
         return resume_groups(sim, starts, stopped, n_steps)
     return regrow(sim, starts), n_steps, pending
 
 
 @functools.lru_cache(maxsize=16)
-def _rebuild_program(sp):
+def _rebuild_program(space):
     def rebuild(template, positions, half_box):
         # The template's reference positions are moved away (`far_reference`) so that the
         # skin check fires and every list is built afresh from its member's positions (wrapped
         # into the box here, not by an eager call that would compile a program of its own).
         far = dataclasses.replace(template, reference_position=far_reference(template.reference_position, half_box))
-        return jax.vmap(lambda x: far.update(to_box(sp, x)))(positions)
+        return jax.vmap(lambda x: far.update(to_box(space, x)))(positions)
 
     return jit(rebuild)
 
@@ -70,7 +70,7 @@ def rebuilt(sim, carries: list[Carry], rows: int, cells: int) -> list[Carry]:
     x0 = carries[0].state.x[0]
     half_box = 0.5 * np.asarray(sim.space.box, dtype=x0.dtype)
     while True:
-        if sim.neighbor_fn.allocates_at_least:
+        if sim.list_builder.allocates_at_least:
             template = sim.allocate(x0, at_least=(rows, cells))
         else:
             template = sim.allocate(x0)

@@ -3,19 +3,19 @@
 ``sim = make_simulation(scene)`` holds what a run of ``scene`` needs, in jax-md's
 ``(init_fn, step_fn)`` idiom:
 
-    sim.space, sim.neighbor_fn        # `neighbors.Space` and `neighbors.NeighborFn` (h, skin)
+    sim.space, sim.list_builder        # `neighbors.Space` and `neighbors.ListBuilder` (h, skin)
     nbrs = sim.allocate(state.x)      # a neighbour list, on the host
     carry = sim.init(state, params)   # the first carry (`integrators.first_carry`)
     sim.step(carry, params, dt)       # one status-checked step (pure, traceable)
     sim.chunk(carry, params, dt, n_steps, t_frame)   # the compiled loop of one frame interval
-    carry.limit                       # the stability limit of a carry's state (its status check's)
+    carry.dt_stable                       # the stability limit of a carry's state (its status check's)
     sim.rhs(x, v, rho, m, kind, idx, params)         # the right-hand side (pure)
     sim.derivatives(state, params)    # the right-hand side at a state
     sim.pair_data(x)                  # pair geometry and kernel values at positions x
     sim.recover(starts, stopped, n_steps, pending)   # carries to go on with after an overflow
 
 ``sim.rows`` are the scene's static row blocks (`rhs.row_blocks`). A sweep's simulation
-(``members=Members(width, mesh)``) runs groups of ``width`` members on each device of
+(``members=MemberGroups(width, mesh)``) runs groups of ``width`` members on each device of
 ``mesh``: its chunk and `init` take carries and `Params` with a leading member axis.
 
 Caches (bounded, all here or with the object they serve):
@@ -25,8 +25,8 @@ Caches (bounded, all here or with the object they serve):
   `_pressure_program`, 16 entries;
 - compiled rebuilds of a sweep's lists after an overflow, keyed by the space:
   `overflow._rebuild_program`, 16;
-- spaces and neighbour functions: `neighbors.make_space`, `neighbors.make_neighbor_fn`, 64
-  each; the cell-list functions its lists share: each `neighbors.NeighborFn`;
+- spaces and neighbour functions: `neighbors.make_space`, `neighbors.make_list_builder`, 64
+  each; the cell-list functions its lists share: each `neighbors.ListBuilder`;
 - compiler-option probes: `compiler._accepted`.
 A second run with new `Params` hits these caches and compiles nothing.
 """
@@ -46,12 +46,12 @@ from jaxsph.integrators import Carry, blank_carry, first_carry, make_step
 from jaxsph.kernels import get_kernel
 from jaxsph.model import State, as_device
 from jaxsph.cell_list import may_have_closed_in
-from jaxsph.neighbors import (NeighborConfig, allocate, far_reference, make_neighbor_fn, make_space, pair_geometry,
+from jaxsph.neighbors import (NeighborConfig, allocate, far_reference, make_list_builder, make_space, pair_geometry,
                               to_box)
 from jaxsph.rhs import row_blocks
 from jaxsph.run import overflow
 from jaxsph.run.chunk import make_chunk
-from jaxsph.run.members import AXIS, MEMBERS, Members
+from jaxsph.run.members import AXIS, MEMBERS, MemberGroups
 from jaxsph.schemes import resolve
 from jaxsph.terms import PairData, model_terms
 
@@ -59,7 +59,7 @@ __all__ = ["Simulation", "make_simulation"]
 
 
 @functools.lru_cache(maxsize=32)
-def _chunk_program(model, terms, scheme, sp, rows, members, skin):
+def _chunk_program(model, terms, scheme, space, rows, members, skin):
     """The compiled chunk loop of one run (``members`` None) or of one group of members.
 
     ``terms`` and ``scheme`` (the Model's registry entries) are part of the key, so that
@@ -68,14 +68,14 @@ def _chunk_program(model, terms, scheme, sp, rows, members, skin):
     del terms, scheme  # keys only: make_step reads the registries again
     adaptive_dt = model.time_step == "adaptive"
     if members is None:
-        return jit(make_chunk(make_step(model, sp, rows=rows), adaptive_dt=adaptive_dt))
-    box = np.asarray(sp.box, dtype=sp.dtype)  # a constant of the program (jnp.asarray would compile one)
+        return jit(make_chunk(make_step(model, space, rows=rows), adaptive_dt=adaptive_dt))
+    box = np.asarray(space.box, dtype=space.dtype)  # a constant of the program (jnp.asarray would compile one)
 
     def update(nbrs, x):
         # Every list of a vmapped group is rebuilt when any member's particles may have closed
         # in by the skin (lax.psum), so that the rebuild stays a real branch under vmap.
-        xb = to_box(sp, x)
-        d = jax.vmap(sp.displacement)(xb, nbrs.reference_position)
+        xb = to_box(space, x)
+        d = jax.vmap(space.displacement)(xb, nbrs.reference_position)
         moved = may_have_closed_in(d, skin)
         anyone = jax.lax.psum(moved.astype(jnp.int32), MEMBERS) > 0
 
@@ -88,14 +88,14 @@ def _chunk_program(model, terms, scheme, sp, rows, members, skin):
 
     if members.width == 1:
         # One member per device runs the solo program (its own neighbour update).
-        solo = make_chunk(make_step(model, sp, rows=rows), adaptive_dt=adaptive_dt)
+        solo = make_chunk(make_step(model, space, rows=rows), adaptive_dt=adaptive_dt)
 
         def local(carry, params, dt, n_steps, t_frame):
             squeeze = functools.partial(jax.tree_util.tree_map, lambda a: a[0])
             out = solo(squeeze(carry), squeeze(params), dt[0], n_steps[0], t_frame)
             return jax.tree_util.tree_map(lambda a: a[None], out)
     else:
-        step = make_step(model, sp, neighbor_update=update, rows=rows)
+        step = make_step(model, space, neighbor_update=update, rows=rows)
         local = jax.vmap(make_chunk(step, axis_name=MEMBERS, adaptive_dt=adaptive_dt), in_axes=(0, 0, 0, 0, None),
                          axis_name=MEMBERS)
     if members.mesh is not None:
@@ -122,19 +122,19 @@ class Simulation:
     """What a run of one scene needs (see the module docstring); made by `make_simulation`.
 
     Attributes:
-      model: the `Model`; space: the `Space`; neighbor_fn: the `NeighborFn`;
+      model: the `Model`; space: the `Space`; list_builder: the `ListBuilder`;
       neighbors: the `NeighborConfig`; rows: the static `RowBlocks` (or None);
-      dtype: the working dtype; members: the sweep's `Members` (None for one run);
+      dtype: the working dtype; members: the sweep's `MemberGroups` (None for one run);
       h: the support radius the neighbour functions were made for.
     """
 
     model: object
     space: object
-    neighbor_fn: object
+    list_builder: object
     neighbors: NeighborConfig
     rows: object
     dtype: np.dtype
-    members: Members | None = None
+    members: MemberGroups | None = None
 
     h: float = 0.0
 
@@ -196,7 +196,7 @@ class Simulation:
     def allocate(self, x, extra_capacity: int = 0, at_least: tuple[int, int] = (0, 0)):
         """A neighbour list for positions ``x`` (host side); ``at_least``: the smallest row
         and cell capacities (cell build)."""
-        return allocate(self.neighbor_fn, self.space, x, extra_capacity=extra_capacity, at_least=at_least)
+        return allocate(self.list_builder, self.space, x, extra_capacity=extra_capacity, at_least=at_least)
 
     def init(self, state: State, params, nbrs=None, *, differentiable: bool = False) -> Carry:
         """The first carry: a dt = 0 step from a blank carry (`integrators.first_carry`).
@@ -237,21 +237,22 @@ class Simulation:
         return np.asarray(_pressure_program(self.model, self.scheme, batched)(rho, kept, params))
 
 
-def make_simulation(scene, neighbors: NeighborConfig | None = None, *, members: Members | None = None) -> Simulation:
+def make_simulation(scene, neighbors: NeighborConfig | None = None, *,
+                    members: MemberGroups | None = None) -> Simulation:
     """The `Simulation` of ``scene``: space and neighbour functions for its h and the skin,
     its row blocks, and its compiled programs (made on first use, then cached).
 
     Args:
       scene: the `Scene` (its Model, domain, h, working dtype and kinds are used).
       neighbors: `NeighborConfig` (skin and capacity head-room).
-      members: group a sweep's members (`Members`); None for one run.
+      members: group a sweep's members (`MemberGroups`); None for one run.
     """
     neighbors = (neighbors or NeighborConfig()).for_dim(scene.model.dim)
     dtype = np.dtype(np.asarray(scene.state.x).dtype)
     h = float(np.asarray(scene.params.h).reshape(-1)[0])
-    sp = make_space(scene.domain, h * (1 + neighbors.skin), dtype)
-    neighbor_fn = make_neighbor_fn(sp, h, neighbors.skin * h, neighbors.capacity_multiplier, neighbors.build)
-    return Simulation(model=scene.model, space=sp, neighbor_fn=neighbor_fn, neighbors=neighbors,
+    space = make_space(scene.domain, h * (1 + neighbors.skin), dtype)
+    list_builder = make_list_builder(space, h, neighbors.skin * h, neighbors.capacity_multiplier, neighbors.build)
+    return Simulation(model=scene.model, space=space, list_builder=list_builder, neighbors=neighbors,
                       # Kinds change at open boundaries: no row is known to stay fluid or wall.
                       rows=None if scene.domain.zones else row_blocks(scene.model, scene.state.kind), dtype=dtype,
                       members=members, h=h)

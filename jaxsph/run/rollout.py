@@ -16,9 +16,8 @@ from jaxsph.results import Trajectory
 from jaxsph.rhs import row_blocks
 from jaxsph.run.program import make_simulation
 from jaxsph.run.slab_rollout import SplitRollout
-from jaxsph.run.validate import check_split, validate, validate_count, validate_params
-
-check_scene = validate  # rollout's keyword `validate` shadows the function inside it
+from jaxsph.run.validate import check_split, validate_count, validate_params
+from jaxsph.run.validate import validate as validate_scene  # `rollout`'s keyword `validate` is a bool
 
 __all__ = ["rollout"]
 
@@ -95,11 +94,11 @@ def rollout(
             raise ConfigError("mesh: a rollout split over devices cannot run under jax.vmap (XLA:CPU crashes on the "
                               "batched shard_map); run the members in a loop, or sweep them on one device each")
     if validate:
-        check_scene(scene, neighbors=neighbors)
+        validate_scene(scene, neighbors=neighbors)
         if params is not None and not _traced(params):
             validate_params(params, scene.model, scene.model.dim)
         if state is not None and not _traced(state):
-            check_scene(scene.replace(state=state), neighbors=neighbors)
+            validate_scene(scene.replace(state=state), neighbors=neighbors)
     # The neighbour list is allocated from the scene's concrete state even when rollout is
     # traced (under jit or grad), so that its capacity is a Python int.
     with jax.ensure_compile_time_eval():
@@ -117,7 +116,7 @@ def rollout(
         carry = sim.init(state, params, nbrs, differentiable=True)
     else:
         carry = split.init(state, params)
-    limit = carry.limit  # the first carry's status check found it
+    limit = carry.dt_stable  # the first carry's status check found it
     if validate and not _traced((params.dt, params.dt_tolerance, limit)):
         given, tolerance = float(params.dt), float(params.dt_tolerance)
         if given > tolerance * float(limit):

@@ -174,7 +174,7 @@ def simulate(
         state, params = sim.prepare(scene.state, scene.params)
         split = None if mesh is None else slabs.SplitRun(scene, sim, mesh)
         carry = sim.init(state, params) if split is None else split.init(state, params)
-        plan = plan_steps(model, float(params.dt), float(carry.limit), t_end, n_frames, max_steps)
+        plan = plan_steps(model, float(params.dt), float(carry.dt_stable), t_end, n_frames, max_steps)
         dt, n_sub = float(plan.dt[0]), int(plan.n_steps[0])
 
         keep = keep_frames or checkpoint is not None
@@ -255,7 +255,7 @@ def simulate(
     )
     failure = None
     if not status.ok:
-        stable = float(carry.limit)
+        stable = float(carry.dt_stable)
         particle = status.particle
         where = f"particle {particle} at x = {np.asarray(carry.state.x[particle])}" if particle >= 0 else "the whole system"
         failure = SimulationError(

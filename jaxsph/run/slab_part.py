@@ -136,8 +136,8 @@ class Part:
     ``part``): the rows it owns, the mesh's reductions, and `before`, what happens before
     each step. ``fields``: the scheme state's per-particle fields (`Scheme.particle_fields`)."""
 
-    def __init__(self, layout: Layout, sp, fields=None):
-        self.layout, self.sp, self.fields = layout, sp, fields
+    def __init__(self, layout: Layout, space, fields=None):
+        self.layout, self.space, self.fields = layout, space, fields
         self.size = layout.count
 
     # -- reductions over the mesh
@@ -151,7 +151,7 @@ class Part:
         every = jax.lax.all_gather(b, AXIS)
         return jax.lax.reduce(every, jnp.zeros((), every.dtype), jax.lax.bitwise_or, (0,))
 
-    def limit(self, limit_of, state, own):
+    def mesh_dt(self, limit_of, state, own):
         """The stability limit of the whole mesh's particles: ``limit_of(state, own)`` (the
         scheme's, a function of maxima over the fluid) of the rows that hold each device's
         extremes (largest and smallest density, largest speed, largest norm of each vector
@@ -308,7 +308,7 @@ class Part:
     def _local_frame(self, x, bounds):
         """Positions in the device's neighbour box (the slab and its halos)."""
         lay = self.layout
-        xb = to_box(self.sp, x)
+        xb = to_box(self.space, x)
         if lay.devices == 1:
             return xb
         along = x[:, lay.axis] - (bounds[0, 0] - lay.frame)
@@ -341,7 +341,7 @@ class Part:
         rows, run = split_own(carry.scheme, self.fields)
         particles = (carry.state, rows, nb.gid)
         live = nb.gid >= 0
-        d = jax.vmap(self.sp.displacement)(carry.state.x, nb.ref)
+        d = jax.vmap(self.space.displacement)(carry.state.x, nb.ref)
         moved = jnp.sqrt(jnp.max(jnp.where(live, jnp.sum(d * d, axis=-1), 0.0)))
         speed = jnp.max(jnp.where(live, jnp.sqrt(jnp.sum(carry.state.v ** 2, axis=-1)), 0.0))
         due = nb.due[0] | (moved + lay.margin * dt * speed > lay.threshold)
@@ -367,6 +367,6 @@ class Part:
     def update(self, nbrs: SlabList, x) -> SlabList:
         """The scheme's neighbour update: the list stays (the rebuild is `before`'s); a row
         that moved past half the skin since the rebuild marks the margin as too small."""
-        d = jax.vmap(self.sp.displacement)(jax.lax.stop_gradient(x), nbrs.ref)
+        d = jax.vmap(self.space.displacement)(jax.lax.stop_gradient(x), nbrs.ref)
         stale = jnp.any((nbrs.gid >= 0) & (jnp.sum(d * d, axis=-1) > self.layout.threshold ** 2))
         return dataclasses.replace(nbrs, code=nbrs.code | jnp.where(stale, STALE, 0).astype(jnp.int32))

@@ -20,12 +20,12 @@ from jaxsph.schemes import resolve
 __all__ = ["carry_specs", "chunk_program", "split_step"]
 
 
-def split_step(model, sp, layout: Layout):
+def split_step(model, space, layout: Layout):
     """One device's step of a split run (`integrators.make_step` with its `Part`)."""
-    part = Part(layout, sp, resolve(model).particle_fields)
+    part = Part(layout, space, resolve(model).particle_fields)
     # The halo rows need their density and wall values, not their accelerations.
     rows = RowBlocks(None, None, (0, layout.owned)) if layout.devices > 1 else None
-    return make_step(model, sp, neighbor_update=part.update, rows=rows, part=part)
+    return make_step(model, space, neighbor_update=part.update, rows=rows, part=part)
 
 
 def carry_specs(structure, fields=None):
@@ -44,11 +44,11 @@ def carry_specs(structure, fields=None):
 
 
 @functools.lru_cache(maxsize=16)
-def chunk_program(model, sp, layout: Layout, mesh: Mesh, adaptive: bool, structure):
+def chunk_program(model, space, layout: Layout, mesh: Mesh, adaptive: bool, structure):
     """The compiled chunk loop (`run.chunk.make_chunk`) of a split run: ``chunk(carry,
     params, dt, n_steps, t_frame)`` on carries laid out by `distribute`. ``structure`` is
     the carry's tree structure (a key; the specs follow it)."""
-    chunk = make_chunk(split_step(model, sp, layout), adaptive_dt=adaptive)
+    chunk = make_chunk(split_step(model, space, layout), adaptive_dt=adaptive)
     specs = carry_specs(structure, resolve(model).particle_fields)
     whole = PartitionSpec()
     program = jax.shard_map(chunk, mesh=mesh, in_specs=(specs, whole, whole, whole, whole), out_specs=specs,

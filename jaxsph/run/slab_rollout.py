@@ -82,7 +82,7 @@ class SplitRollout:
         rows = PartitionSpec(None, AXIS)
 
         def loop(carry, params):
-            dt = jnp.where(params.dt > 0, params.dt, jax.lax.stop_gradient(carry.limit))
+            dt = jnp.where(params.dt > 0, params.dt, jax.lax.stop_gradient(carry.dt_stable))
 
             def block(cr, _):
                 cr, _ = jax.lax.scan(lambda c, _: (step(c, params, dt), None), cr, None, length=save_every)

@@ -5,7 +5,7 @@
 once whatever the number of members, through the same run driver as `simulate`
 (`run.driver.drive`), one group of carries per call of the chunk loop:
 
-- the members form groups of ``devices × vectorize`` (`run.members.Members`); each group is
+- the members form groups of ``devices × vectorize`` (`run.members.MemberGroups`); each group is
   one call of the compiled chunk loop, sharded over the devices (``jax.sharding.Mesh``,
   ``NamedSharding`` and ``jax.shard_map``). Under ``jax.distributed`` the mesh spans every
   process's devices: each process runs the same sweep, its devices take their members, and
@@ -45,7 +45,7 @@ from jaxsph.neighbors import NeighborConfig
 from jaxsph.results import Frames, SweepResult, decode_status, solver_summary
 from jaxsph.run import sweep_checkpoint
 from jaxsph.run.driver import FrameStore, Group, ProgressBar, drive, frame_targets, frame_times, plan_steps, stack_kept
-from jaxsph.run.members import Members, local_mesh, to_host
+from jaxsph.run.members import MemberGroups, local_mesh, to_host
 from jaxsph.run.program import make_simulation
 from jaxsph.run.timing import CompileTimer
 from jaxsph.run.simulate import MAX_STEPS
@@ -226,7 +226,7 @@ def sweep(
         width = 1 if jax.default_backend() == "cpu" else math.ceil(size / n_dev)
     else:
         width = min(int(vectorize), math.ceil(size / n_dev))
-    members = Members(width, mesh)
+    members = MemberGroups(width, mesh)
     group = members.group
     size = group * math.ceil(size / group)
 
@@ -306,7 +306,7 @@ def _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, 
     for g0 in range(0, size, group):
         group_params = members.shard(_take(host_batch, rows[g0:g0 + group]))
         groups.append(Group(sim.init(state0, group_params, nbrs0), group_params, None, None))
-    limits = np.concatenate([np.atleast_1d(a) for a in to_host([g.carry.limit for g in groups])])
+    limits = np.concatenate([np.atleast_1d(a) for a in to_host([g.carry.dt_stable for g in groups])])
     plan = plan_steps(scene.model, np.asarray(batch.dt, float)[rows], limits, t_end, n_frames, max_steps)
     dt, n_sub = plan.dt, plan.n_steps
     for k, g in enumerate(groups):

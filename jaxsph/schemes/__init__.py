@@ -5,7 +5,7 @@ with a state of their own). It owns
 
 - its carry state (`integrators.Carry.scheme`): leapfrog's cached acceleration and shift,
   DFSPH's pressure, warm starts and solver counts; made by ``blank``;
-- its step, ``make_advance(model, sp, rows, neighbor_update)`` →
+- its step, ``make_advance(model, space, rows, neighbor_update)`` →
   ``advance(own, state, nbrs, params, dt) -> (state, own, nbrs)``, unchecked (the status
   check around it is `integrators.make_step`'s); a scheme that runs split over devices
   (``mesh_ready``) also takes ``part=``, the device's `jaxsph.run.slab_part.Part` (its
@@ -14,7 +14,7 @@ with a state of their own). It owns
 - which fields of its state are per particle (``particle_fields``: their names, None for
   every field), the others being of the whole run (counters, the last step's errors);
 - its right-hand side for `Simulation.rhs` and `Simulation.derivatives`;
-- its dt limit, ``limit(model, params, state, own)`` (a scalar): the next step's dt, and
+- its dt rule, ``next_dt(model, params, state, own)`` (a scalar): the next step's dt, and
   the bound the status check holds the step just taken to (`StatusFlag.TIMESTEP` past
   ``Params.dt_tolerance`` times it), unless the scheme gives that bound apart as
   ``stable_limit`` (same signature);
@@ -52,7 +52,7 @@ class Scheme:
     blank: Callable
     make_advance: Callable
     make_rhs: Callable
-    limit: Callable
+    next_dt: Callable
     frame: Callable
     pressure: Callable
     check: Callable | None = None

@@ -128,8 +128,8 @@ def _blank(model, state) -> DfsphState:
                       failed=zeros((), np.bool_), worst=zeros((), np.int32), accel=zeros(()))
 
 
-def _rhs(model, sp, rows):
-    return make_rhs(model, sp, rows, equation=None)
+def _rhs(model, space, rows):
+    return make_rhs(model, space, rows, equation=None)
 
 
 def _limit(model, params, state, own, force=True):
@@ -240,14 +240,14 @@ class _Operator:
         return jnp.where(self.fluid[:, None], -dt * a, 0.0)
 
 
-def _make_advance(model, sp, rows, update, part=None):
+def _make_advance(model, space, rows, update, part=None):
     """The step; ``part`` (a run split over devices, `jaxsph.run.slab_part.Part`): the values
     the step computes for the halo rows from incomplete neighbourhoods (the solves' warm
     starts and increments, the velocity after the non-pressure accelerations, which are
     the owned rows' alone) are refilled from their owners, and the errors, the largest
     acceleration and the worst particle are the mesh's."""
     kernel = get_kernel(model.kernel, model.dim)
-    rhs = _rhs(model, sp, rows)
+    rhs = _rhs(model, space, rows)
 
     def advance(own, s, nbrs, params, dt):
         refill = (lambda a: a) if part is None else (lambda a: part.refill(a, nbrs))
@@ -256,7 +256,7 @@ def _make_advance(model, sp, rows, update, part=None):
         fluid = s.kind == FLUID
         go = dt > 0
         safe = jnp.where(go, dt, 1.0)
-        pairs = pair_geometry(sp, s.x, nbrs.idx, h)
+        pairs = pair_geometry(space, s.x, nbrs.idx, h)
         f_ab = jnp.where(pairs.mask, kernel.dw_dr_over_r(pairs.r, h), 0.0)
         rho = jnp.where(fluid, density_summation(pairs, s.m, kernel, h), s.rho)
         # As SPlisHSPlasH: no divergence solve for a particle with few neighbours (a splash).
@@ -291,7 +291,7 @@ def _make_advance(model, sp, rows, update, part=None):
         worst = jnp.argmax(residual) if part is None else part.argmax(residual, nbrs)
         if part is not None:
             accel = part.largest(accel)
-        x_new = sp.wrap(jnp.where(fluid[:, None], s.x + dt * v, s.x))
+        x_new = space.wrap(jnp.where(fluid[:, None], s.x + dt * v, s.x))
         nbrs = update(nbrs, x_new)
         taken = go.astype(jnp.int32)
         counts = jnp.stack([rho_it, div_it])
@@ -309,6 +309,6 @@ def _make_advance(model, sp, rows, update, part=None):
     return advance
 
 
-DFSPH = Scheme(name="dfsph", blank=_blank, make_advance=_make_advance, make_rhs=_rhs, limit=_limit, frame=_frame,
+DFSPH = Scheme(name="dfsph", blank=_blank, make_advance=_make_advance, make_rhs=_rhs, next_dt=_limit, frame=_frame,
                pressure=_pressure, check=_check, stable_limit=_stable_limit, summary=_summary, particle_fields=("k", "k_divergence", "p"),
                mesh_ready=True)

@@ -56,8 +56,8 @@ def _blank(model, state) -> WcsphState:
     return WcsphState(acc=zeros, shift=zeros if model.shifting is not None else None)
 
 
-def _rhs(model, sp, rows):
-    return make_rhs(model, sp, rows, equation=eos_lib.equation(model.eos))
+def _rhs(model, space, rows):
+    return make_rhs(model, space, rows, equation=eos_lib.equation(model.eos))
 
 
 def _limit(model, params, state, own):
@@ -73,10 +73,10 @@ def _pressure(model, rho, kept, params):
 
 
 def _make_advance(leapfrog: bool):
-    def make_advance(model, sp, rows, update, part=None):
+    def make_advance(model, space, rows, update, part=None):
         # Split over devices, `Part.before` refills the halo with the whole state: nothing of
         # the step needs the mesh.
-        rhs = _rhs(model, sp, rows)
+        rhs = _rhs(model, space, rows)
         shifting = model_terms(model).shifting
 
         def evaluate(s, x, v, nbrs, params, rho_dt=0.0, v_transport=None):
@@ -89,13 +89,13 @@ def _make_advance(leapfrog: bool):
                 v_half = s.v + 0.5 * dt * own.acc
                 v_move = None if shifting is None else shifting.drift(v_half, own.shift, params, dt)
                 drift = v_half if v_move is None else v_move
-                x_new = sp.wrap(jnp.where(moving, s.x + dt * drift, s.x))
+                x_new = space.wrap(jnp.where(moving, s.x + dt * drift, s.x))
                 der, nbrs = evaluate(s, x_new, v_half, nbrs, params, dt, v_move)
                 v_new = v_half + 0.5 * dt * der.acc
             else:
                 der, nbrs = evaluate(s, s.x, s.v, nbrs, params, dt)
                 v_new = s.v + dt * der.acc
-                x_new = sp.wrap(jnp.where(moving, s.x + dt * v_new, s.x))
+                x_new = space.wrap(jnp.where(moving, s.x + dt * v_new, s.x))
             state = s.replace(x=x_new, v=v_new, rho=der.rho)
             return state, WcsphState(acc=der.acc, shift=der.shift), nbrs
 
@@ -105,6 +105,6 @@ def _make_advance(leapfrog: bool):
 
 
 LEAPFROG = Scheme(name="wcsph_leapfrog", blank=_blank, make_advance=_make_advance(True), make_rhs=_rhs,
-                  limit=_limit, frame=_frame, pressure=_pressure, mesh_ready=True)
+                  next_dt=_limit, frame=_frame, pressure=_pressure, mesh_ready=True)
 SYMPLECTIC_EULER = Scheme(name="wcsph_symplectic_euler", blank=_blank, make_advance=_make_advance(False),
-                          make_rhs=_rhs, limit=_limit, frame=_frame, pressure=_pressure, mesh_ready=True)
+                          make_rhs=_rhs, next_dt=_limit, frame=_frame, pressure=_pressure, mesh_ready=True)
