@@ -1,6 +1,6 @@
 """Schäfer & Turek's cylinder in a channel, case 2D-1 (Re = 20): c_D, c_L and Δp against the reference.
 
-    python experiments/cylinder_channel.py                  # ny = 41 and 62 to t = 8 s (about 15 minutes)
+    python experiments/cylinder_channel.py                  # ny = 41, 62, 82 to t = 8 s (about 13 minutes)
     python experiments/cylinder_channel.py --ny 41 --t-end 4
     python experiments/cylinder_channel.py --re-sweep       # c_D(Re), Re = 10, 20, 40 in one sweep (about 8 minutes)
     python experiments/cylinder_channel.py --case 2D-2 --ny 41 --t-end 8   # the vortex street, Re = 100
@@ -17,7 +17,8 @@ the run are compared with Schäfer & Turek (1996): c_D = 5.5795, c_L = 0.010619,
 
 Writes experiments/results/cylinder_channel.{csv,png} (the summary per resolution; c_D(t),
 c_L(t) and Δp(t)) and cylinder_channel_wake.png (the finest run's last frame), and prints
-the summary (``_2d2`` in the names for case 2D-2, with its Strouhal number from c_L's
+the summary (``wall_s_to_window``: the wall time to the averaging window's start, which is
+where the run has reached its steady state; ``_2d2`` in the names for case 2D-2, with its Strouhal number from c_L's
 strongest frequency and the largest 5-frame means of c_D and c_L). ``--re-sweep`` runs ν = 2e-3, 1e-3, 5e-4 (Re = 10,
 20, 40) at ny = 41 to t = 4 s as one `js.sweep` (one compiled program, each member its own
 dt) and writes experiments/results/cylinder_channel_re.{csv,png}: the mean c_D over
@@ -40,9 +41,12 @@ from _common import add_out, pyplot, save_figure, save_rows
 def run(ny: int, t_end: float, case: str = "2D-1", every: float = 0.05):
     """One resolution: ``(row, t, c_D, c_L, Δp)`` with the summary row over t >= t_end/2."""
     scene = js.scenes.cylinder_channel(ny, case=case)
+    clock = []  # (t, wall clock) of each frame, from an observer
     start = time.perf_counter()
-    res = js.simulate(scene, t_end, n_frames=int(round(t_end / every)) + 1, throw=False)
+    res = js.simulate(scene, t_end, n_frames=int(round(t_end / every)) + 1, throw=False,
+                      observers=[lambda t, state: clock.append((t, time.perf_counter()))])
     wall = time.perf_counter() - start
+    to_window = next((c - start for t, c in clock if t >= 0.5 * t_end - 1e-9), float("nan"))
     c_d, c_l = scene.meta["drag_lift"](res)
     dp = scene.meta["pressure_difference"](res)
     t = np.asarray(res.frames.t)
@@ -52,7 +56,8 @@ def run(ny: int, t_end: float, case: str = "2D-1", every: float = 0.05):
     flux = (res.zone_mass[late][-1] - res.zone_mass[late][0]) / window
     row = dict(
         ny=ny, d_over_dx=scene.meta["diameter"] / scene.meta["dx"], particles=scene.state.n, steps=res.steps,
-        wall_s=round(wall, 1), status=res.status.message, retired=int(res.retired[-1]),
+        wall_s=round(wall, 1), wall_s_to_window=round(to_window, 1), status=res.status.message,
+        retired=int(res.retired[-1]),
         c_d_mean=float(c_d[late].mean()), c_d_std=float(c_d[late].std()),
         c_d_error=float(c_d[late].mean() / ref["c_d"] - 1.0) if "c_d" in ref else float("nan"),
         c_l_mean=float(c_l[late].mean()), c_l_std=float(c_l[late].std()), dp_mean=float(dp[late].mean()), dp_std=float(dp[late].std()),
@@ -143,7 +148,7 @@ def re_sweep(out, ny=41, t_end=4.0, nus=(2e-3, 1e-3, 5e-4)):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--ny", type=int, nargs="+", default=[41, 62])
+    parser.add_argument("--ny", type=int, nargs="+", default=[41, 62, 82])
     parser.add_argument("--t-end", type=float, default=8.0)
     add_out(parser)
     parser.add_argument("--re-sweep", action="store_true", help="c_D(Re) from one sweep over ν instead")

@@ -5,7 +5,7 @@ layers deep (at least the support radius plus two spacings), on the fluid's latt
 
 - **inflow** (`kinds.INFLOW`): the velocity is prescribed, u = ``Params.u_in`` times the
   zone's profile across the face (``"uniform"``, or ``"parabolic"``: 4 s (1 − s) over each
-  transverse axis, u_in its largest value) times the start-up ramp (½(1 − cos(π t /
+  transverse axis that is not periodic, u_in its largest value) times the start-up ramp (½(1 − cos(π t /
   ``Params.t_ramp``)) until t_ramp), pointing into the domain; the density is extrapolated
   from the fluid (the Shepard average of the fluid neighbours' densities: zeroth order, so
   the face sees no pressure gradient from the buffer; a deeper particle averages over the
@@ -176,6 +176,8 @@ def profile_factor(zone: Zone, x, domain):
     factor = jnp.ones(x.shape[0], x.dtype)
     if zone.profile == "parabolic":
         for b in _transverse(zone, domain):
+            if domain.periodic[b]:
+                continue  # no walls across a periodic axis, so no profile across it
             s = (x[:, b] - domain.lower[b]) / (domain.upper[b] - domain.lower[b])
             factor = factor * 4.0 * s * (1.0 - s)
     return factor

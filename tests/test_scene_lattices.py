@@ -20,6 +20,7 @@ CASES = [
     ("dam_break", dict(dx=1 / 12, column_width=0.9, tank_height=3.1)),
     ("droplet", dict(nx=9)), ("square_droplet", dict(nx=11, half_width=0.95)),
     ("open_channel", dict(ny=7, length=1.0)), ("open_channel", dict(ny=9, height=0.37, length=0.74)),
+    ("open_channel", dict(ny=5, length=1.0, dim=3)), ("open_channel", dict(ny=6, length=0.5, dim=3, width=7 / 6)),
     ("cylinder_channel", dict(ny=20)), ("cylinder_channel", dict(ny=33)),
 ]
 # A circle on a square lattice: the fluid keeps the points 3/4 dx from the cylinder's first

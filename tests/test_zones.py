@@ -94,6 +94,61 @@ def test_a_pool_that_runs_dry_stops_the_run():
         js.simulate(scene, 1.0, n_frames=3)
 
 
+@pytest.fixture(scope="module")
+def channel_3d():
+    """The open Poiseuille channel in 3D: plates periodic across z (ny = 6, L = 2H, W = 6 dx),
+    from its steady solution for 3 s."""
+    scene = js.scenes.open_channel(6, dim=3)
+    return scene, js.simulate(scene, 3.0, n_frames=13)
+
+
+def test_a_3d_open_channel_keeps_its_mass_budget_and_its_flow(channel_3d):
+    """In 3D the buffers come and go as in 2D: the fluid's mass is its start plus what
+    entered minus what left, every frame (1e-6), and stays within two lattice rows of its
+    start; the inflow holds the plates' parabola, uniform across the periodic z; over
+    t = 1–3 s the flux through each face is ρ U_mean H W within 1 %; the flow stays a channel
+    flow: its mean profile symmetric about the mid-plane and no velocity across z."""
+    scene, res = channel_3d
+    assert res.status.ok and np.all(res.retired == 0)
+    assert scene.model.dim == 3 and scene.domain.periodic == (False, False, True)
+    kinds, masses = res.frames.kind, res.frames.m
+    fluid_mass = np.array([masses[k][kinds[k] == FLUID].sum() for k in range(len(res.frames.t))])
+    inflow, outflow = res.zone_mass[:, 0], res.zone_mass[:, 1]
+    assert inflow[-1] > 0.9 * fluid_mass[0]  # about one channel's mass came in
+    assert np.allclose(fluid_mass - fluid_mass[0], inflow - outflow, rtol=0, atol=1e-6 * fluid_mass[0])
+    row = 6 * 6 * float(scene.params.rho0) * scene.meta["dx"] ** 3  # one lattice layer across the face
+    assert np.all(np.abs(fluid_mass - fluid_mass[0]) <= 2 * row + 1e-6 * fluid_mass[0])
+    window = res.frames.t[-1] - res.frames.t[4]
+    for through in (inflow, outflow):
+        assert (through[-1] - through[4]) / window == pytest.approx(scene.meta["mass_flux"], rel=0.01)
+    u_max, dx = scene.meta["u_max"], scene.meta["dx"]
+    profiles = []
+    for k in range(len(res.frames.t)):
+        kind, x, v = kinds[k], res.frames.x[k], res.frames.v[k]
+        buffer = kind == INFLOW
+        assert np.allclose(v[buffer, 0], scene.meta["exact_velocity"](x[buffer, 1]), rtol=0, atol=1e-6)
+        assert np.all(v[buffer, 1:] == 0)
+        fluid = kind == FLUID
+        assert np.all((x[fluid] >= 0.0) & (x[fluid] <= np.asarray(scene.domain.upper)))
+        assert np.sqrt(np.mean(v[fluid, 2] ** 2)) < 1e-4 * u_max
+        lanes = np.floor(x[fluid, 1] / dx).astype(int)
+        profiles.append([v[fluid, 0][lanes == j].mean() for j in range(6)])
+    mean = np.mean(profiles[4:], axis=0)
+    assert np.max(np.abs(mean - mean[::-1])) < 0.01 * u_max
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(dim=4), "dim must be 2 or 3"),
+    (dict(width=0.5), "width is the 3D channel's"),
+    (dict(dim=3, width=0.05), "whole number of spacings"),
+    (dict(dim=3, width=5.0 / 6.0), "more than twice the cut-off"),
+    (dict(dim=3, width=-1.0), "open_channel: width"),
+])
+def test_a_3d_channel_of_a_bad_width_is_refused(kwargs, match):
+    with pytest.raises(js.ConfigError, match=match):
+        js.scenes.open_channel(6, **kwargs)
+
+
 def test_body_force_is_archimedes_buoyancy():
     """A block of wall particles in a tank at rest: the fluid pushes it up by ρ g V."""
     scene = js.scenes.hydrostatic_tank(20)

@@ -3,6 +3,7 @@
 - `open_channel`: plane Poiseuille flow between walls at y = 0 and y = H, fed by a parabolic
   inflow and drained at p = 0; it starts from the steady solution
   u(y) = 4 U y (H − y)/H², p(x) = 8 μ U (L − x)/H² (U the largest speed) and should keep it.
+  In 3D (``dim=3``) the plates are periodic across z, of width W.
 - `cylinder_channel`: the 2D benchmark of Schäfer & Turek (1996), a cylinder of diameter
   D = 0.1 at (0.2, 0.2) in a channel 2.2 × 0.41, parabolic inflow of largest speed U_max,
   ν = 1e-3, ρ = 1: case 2D-1 (U_max = 0.3, Re = U_mean D/ν = 20, steady) and 2D-2
@@ -25,6 +26,7 @@ from jaxsph import eos as eos_lib
 from jaxsph.errors import ConfigError
 from jaxsph.kinds import FLUID, INFLOW, OUTFLOW, PAD, WALL
 from jaxsph.model import Domain, Model, Params, State
+from jaxsph.neighbors import SKIN
 from jaxsph.scene import Scene
 from jaxsph.scenes._checks import checked
 from jaxsph.scenes._lattice import lattice
@@ -48,31 +50,37 @@ def _open_model(shifting=False):
     )
 
 
-def _open_box(length, height, dx, h, spare, solid=None):
-    """Fluid on the lattice of [0, length] × [0, height] (less the points ``solid(x)`` marks),
-    the inflow and outflow buffers, the walls along y (over the buffers and the parking rows),
-    the parked pool of ``spare`` free slots, and the `Domain` with its zones."""
+def _open_box(length, height, dx, h, spare, solid=None, width=None):
+    """Fluid on the lattice of [0, length] × [0, height] (× [0, width], periodic, in 3D; less
+    the points ``solid(x)`` marks), the inflow and outflow buffers, the walls along y (over
+    the buffers and the parking rows), the parked pool of ``spare`` free slots, and the
+    `Domain` with its zones."""
     layers = wall_layers(h, dx)
     depth = (layers + 2) * dx
-    lanes = int(round(height / dx))
+    across = () if width is None else (width,)  # the periodic z extent, in 3D
+    dim = 2 + len(across)
+    lanes = int(round(height / dx)) * int(np.prod([round(w / dx) for w in across]))
     park_rows = max(1, int(math.ceil(spare / lanes)))
     inflow = Zone("inflow", axis=0, side=0, depth=depth, spacing=dx, profile="parabolic", park_rows=park_rows)
     outflow = Zone("outflow", axis=0, side=1, depth=depth, spacing=dx)
-    domain = Domain(lower=(0.0, 0.0), upper=(length, height), periodic=(False, False), zones=(inflow, outflow))
-    fluid = lattice((0.0, 0.0), (length, height), dx)
-    body = np.zeros((0, 2))
+    zero = (0.0,) * len(across)
+    domain = Domain(lower=(0.0, 0.0) + zero, upper=(length, height) + across,
+                    periodic=(False, False) + (True,) * len(across), zones=(inflow, outflow))
+    fluid = lattice((0.0, 0.0) + zero, (length, height) + across, dx)
+    body = np.zeros((0, dim))
     if solid is not None:
         inside, body = solid(fluid)
         fluid = fluid[~inside]
-    buffer_in = lattice((-depth, 0.0), (0.0, height), dx)
-    buffer_out = lattice((length, 0.0), (length + depth, height), dx)
+    buffer_in = lattice((-depth, 0.0) + zero, (0.0, height) + across, dx)
+    buffer_out = lattice((length, 0.0) + zero, (length + depth, height) + across, dx)
     far = max(inflow.reach, outflow.reach)
-    walls, _ = wall_particles((-far, 0.0), (length + far, height), dx, layers, [(False, False), (True, True)])
+    walls, _ = wall_particles((-far, 0.0) + zero, (length + far, height) + across, dx, layers,
+                              [(False, False), (True, True)] + [(False, False)] * len(across))
     pool = park_positions(inflow, np.arange(park_rows * lanes), domain, np.float64, xp=np)
     parts = [(fluid, FLUID), (buffer_in, INFLOW), (buffer_out, OUTFLOW), (walls, WALL), (body, WALL), (pool, PAD)]
     x = np.concatenate([p for p, _ in parts])
     kind = np.concatenate([np.full(len(p), k) for p, k in parts]).astype(np.int32)
-    m = np.where(kind == PAD, 0.0, dx * dx)  # scaled by ρ0 by the caller
+    m = np.where(kind == PAD, 0.0, dx**dim)  # scaled by ρ0 by the caller
     first_body = len(fluid) + len(buffer_in) + len(buffer_out) + len(walls)
     body_mask = np.zeros(len(x), bool)
     body_mask[first_body:first_body + len(body)] = True
@@ -95,22 +103,23 @@ def _parabola(u_max, height):
     return lambda y: 4.0 * u_max * np.asarray(y) * (height - np.asarray(y)) / height**2
 
 
-def _spare(spare, columns, ny, length, height, dx, t_ramp):
+def _spare(spare, columns, ny, length, height, dx, t_ramp, layers_across=1):
     """The pool: ``spare``, or by default ``columns`` columns of the channel and, for a start
-    from rest (the fluid compresses before the outflow drains), 3 % of the channel."""
-    return spare or columns * ny + (int(0.03 * length * height / dx**2) if t_ramp > 0 else 0)
+    from rest (the fluid compresses before the outflow drains), 3 % of the channel
+    (``layers_across``: the lattice's layers across a 3D channel's width)."""
+    return spare or layers_across * (columns * ny + (int(0.03 * length * height / dx**2) if t_ramp > 0 else 0))
 
 
-def _check_model(name, model):
-    if model.dim != 2:
-        raise ConfigError(f"{name}: the channel is 2D, got model.dim = {model.dim}")
+def _check_model(name, model, dims=(2,)):
+    if model.dim not in dims:
+        raise ConfigError(f"{name}: the channel is {' or '.join(f'{d}D' for d in dims)}, got model.dim = {model.dim}")
     if model.walls == "none":
         raise ConfigError(f"{name}: the channel needs walls, got model.walls = 'none'")
     if model.density == "summation":
         raise ConfigError(f"{name}: open boundaries need a continuity density, got model.density = 'summation'")
 
 
-@checked(counts={"ny": 4}, positive=("height", "length", "u_max", "reynolds", "rho0", "mach", "h_over_dx"),
+@checked(counts={"ny": 4}, positive=("height", "length", "u_max", "reynolds", "rho0", "mach", "h_over_dx", "width"),
          nonnegative=("spare", "t_ramp"))
 def open_channel(
     ny: int = 10,
@@ -125,6 +134,8 @@ def open_channel(
     spare: int = 0,
     model: Model | None = None,
     h_over_dx: float = 2.0,
+    dim: int = 2,
+    width: float | None = None,
     dtype=np.float32,
 ) -> Scene:
     """Plane Poiseuille flow through an open channel, from its steady solution.
@@ -141,25 +152,43 @@ def open_channel(
         and p = 0, the inflow rising over t_ramp (``Params.t_ramp``).
       model: default WCSPH with continuity density and δ-SPH, a linear EOS, Morris
         viscosity and no-slip walls.
-      h_over_dx: support radius in units of dx; dtype: working dtype.
+      h_over_dx: support radius in units of dx.
+      dim: 2, or 3 for plates periodic across z (the default model then in 3D).
+      width: the 3D channel's periodic width W (a whole number of spacings, more than twice
+        the default neighbour list's reach h·(1 + skin); None: three support radii).
+      dtype: working dtype.
 
     Returns:
       A `Scene`; ``meta["exact_velocity"](y)`` and ``meta["exact_pressure"](x)`` are the
-      steady solution, ``meta["mass_flux"]`` its mass flux per unit depth (ρ U_mean H).
+      steady solution, ``meta["mass_flux"]`` its mass flux through the channel's cross
+      section (ρ U_mean H, per unit depth in 2D; ρ U_mean H W in 3D).
     """
-    model = model or _open_model()
-    _check_model("open_channel", model)
+    if dim not in (2, 3):
+        raise ConfigError(f"open_channel: dim must be 2 or 3, got {dim!r}")
+    model = model or _open_model().replace(dim=dim)
+    _check_model("open_channel", model, dims=(dim,))
     dx = height / ny
     if abs(length / dx - round(length / dx)) > 1e-6 * length / dx:
         raise ConfigError(f"open_channel: length ({length!r}) must be a whole number of spacings dx = {dx:.6g}")
+    if dim == 2 and width is not None:
+        raise ConfigError(f"open_channel: width is the 3D channel's (dim=3), got width = {width!r} with dim = 2")
+    if dim == 3:
+        width = 3.0 * h_over_dx * dx if width is None else width
+        layers_across = width / dx
+        cutoff = h_over_dx * dx * (1.0 + SKIN[3])  # the default neighbour list's reach
+        if not (np.isfinite(layers_across) and abs(layers_across - round(layers_across)) <= 1e-6 * layers_across
+                and width > 2.0 * cutoff):
+            raise ConfigError(f"open_channel: width ({width!r}) must be a whole number of spacings dx = {dx:.6g} "
+                              f"and more than twice the cut-off h·(1 + skin) = {cutoff:.6g}")
     h = h_over_dx * dx
     u_mean = 2.0 * u_max / 3.0
     nu = u_mean * height / reynolds
     c0 = u_max / mach
     params = Params(h=h, rho0=rho0, stiffness=eos_lib.stiffness_for_sound_speed(model.eos, c0, rho0), nu=nu,
                     u_in=u_max, u_ref=u_max, t_ramp=t_ramp)
-    spare = _spare(spare, 4, ny, length, height, dx, t_ramp)
-    x, kind, m, domain, _, meta = _open_box(length, height, dx, h, spare)
+    across = 1 if width is None else int(round(width / dx))
+    spare = _spare(spare, 4, ny, length, height, dx, t_ramp, across)
+    x, kind, m, domain, _, meta = _open_box(length, height, dx, h, spare, width=width)
     gradient = 8.0 * rho0 * nu * u_max / height**2
     velocity = _parabola(u_max, height)
 
@@ -170,8 +199,8 @@ def open_channel(
     state = _state(x, kind, m, rho0, lambda y: start * velocity(y), lambda xs: start * pressure(xs), model, params,
                    dtype)
     meta.update(name="open_channel", dx=dx, nu=nu, c0=c0, u_max=u_max, u_mean=u_mean, reynolds=reynolds,
-                length=length, height=height, exact_velocity=velocity, exact_pressure=pressure,
-                mass_flux=rho0 * u_mean * height, pressure_gradient=gradient)
+                length=length, height=height, width=width, exact_velocity=velocity, exact_pressure=pressure,
+                mass_flux=rho0 * u_mean * height * (1.0 if width is None else width), pressure_gradient=gradient)
     return Scene(state=state, model=model, params=params, domain=domain, meta=meta)
 
 
