@@ -3,7 +3,7 @@
     python experiments/cylinder_channel.py                  # ny = 41, 62, 82 to t = 8 s (about 13 minutes)
     python experiments/cylinder_channel.py --ny 41 --t-end 4
     python experiments/cylinder_channel.py --re-sweep       # c_D(Re), Re = 10, 20, 40 in one sweep (about 8 minutes)
-    python experiments/cylinder_channel.py --case 2D-2 --ny 41 --t-end 8   # the vortex street, Re = 100
+    python experiments/cylinder_channel.py --case 2D-2 --ny 41 --t-end 8 --t-ramp 1   # the vortex street, Re = 100
 
 `js.scenes.cylinder_channel` (D = 0.1 at (0.2, 0.2) in a channel 2.2 × 0.41, parabolic inflow
 of U_max = 0.3, ν = 1e-3, ρ = 1; WCSPH with continuity density and δ-SPH, δ⁺ shifting, Morris
@@ -18,8 +18,11 @@ the run are compared with Schäfer & Turek (1996): c_D = 5.5795, c_L = 0.010619,
 Writes experiments/results/cylinder_channel.{csv,png} (the summary per resolution; c_D(t),
 c_L(t) and Δp(t)) and cylinder_channel_wake.png (the finest run's last frame), and prints
 the summary (``wall_s_to_window``: the wall time to the averaging window's start, which is
-where the run has reached its steady state; ``_2d2`` in the names for case 2D-2, with its Strouhal number from c_L's
-strongest frequency and the largest 5-frame means of c_D and c_L). ``--re-sweep`` runs ν = 2e-3, 1e-3, 5e-4 (Re = 10,
+where the run has reached its steady state; ``_2d2`` in the names for case 2D-2, with its
+Strouhal number from c_L's strongest frequency, the share of c_L's power within ±20 % of
+the reference shedding frequency, and the largest 5-frame means of c_D and c_L). Case 2D-2
+runs with its scene's background pressure (2 ρ U_max²; ``--background 0`` to run without:
+the wake's negative pressure opens voids and the run stops on the time-step guard). ``--re-sweep`` runs ν = 2e-3, 1e-3, 5e-4 (Re = 10,
 20, 40) at ny = 41 to t = 4 s as one `js.sweep` (one compiled program, each member its own
 dt) and writes experiments/results/cylinder_channel_re.{csv,png}: the mean c_D over
 2–4 s of each member (``meta["drag_lift"](sweep, member=b)``, with the member's own ν).
@@ -38,9 +41,10 @@ from _common import add_out, pyplot, save_figure, save_rows
 
 
 
-def run(ny: int, t_end: float, case: str = "2D-1", every: float = 0.05):
+def run(ny: int, t_end: float, case: str = "2D-1", every: float = 0.05, background: float | None = None,
+        t_ramp: float = 0.0):
     """One resolution: ``(row, t, c_D, c_L, Δp)`` with the summary row over t >= t_end/2."""
-    scene = js.scenes.cylinder_channel(ny, case=case)
+    scene = js.scenes.cylinder_channel(ny, case=case, background=background, t_ramp=t_ramp)
     clock = []  # (t, wall clock) of each frame, from an observer
     start = time.perf_counter()
     res = js.simulate(scene, t_end, n_frames=int(round(t_end / every)) + 1, throw=False,
@@ -68,7 +72,12 @@ def run(ny: int, t_end: float, case: str = "2D-1", every: float = 0.05):
         u_mean, diameter = scene.meta["u_mean"], scene.meta["diameter"]
         lift = c_l[late] - c_l[late].mean()
         freq = np.fft.rfftfreq(len(lift), every)
-        row["strouhal"] = float(freq[1:][np.argmax(np.abs(np.fft.rfft(lift))[1:])] * diameter / u_mean)
+        power = np.abs(np.fft.rfft(lift)) ** 2
+        row["strouhal"] = float(freq[1:][np.argmax(power[1:])] * diameter / u_mean)
+        # Whether a vortex street is there at all: the share of c_L's power within ±20 % of
+        # the reference shedding frequency (St = 0.3).
+        f_ref = 0.3 * u_mean / diameter
+        row["lift_power_near_st_0.3"] = float(power[np.abs(freq / f_ref - 1.0) <= 0.2].sum() / power[1:].sum())
         smooth = np.ones(5) / 5
         row["c_d_max"] = float(np.convolve(c_d[late], smooth, "valid").max())
         row["c_l_max"] = float(np.convolve(c_l[late], smooth, "valid").max())
@@ -153,6 +162,10 @@ def main(argv=None):
     add_out(parser)
     parser.add_argument("--re-sweep", action="store_true", help="c_D(Re) from one sweep over ν instead")
     parser.add_argument("--case", default="2D-1", choices=sorted(js.scenes.SCHAEFER_TUREK))
+    parser.add_argument("--background", type=float, default=None,
+                        help="background pressure in units of ρ U_max² (cylinder_channel's background; "
+                             "default the case's)")
+    parser.add_argument("--t-ramp", type=float, default=0.0, help="start from rest, the inflow rising over this time")
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     if args.re_sweep:
@@ -161,7 +174,7 @@ def main(argv=None):
     rows, series = [], {}
     every = 0.05 if args.case == "2D-1" else 0.01
     for ny in args.ny:
-        row, t, c_d, c_l, dp, res = run(ny, args.t_end, args.case, every)
+        row, t, c_d, c_l, dp, res = run(ny, args.t_end, args.case, every, args.background, args.t_ramp)
         rows.append(row)
         series[ny] = (t, c_d, c_l, dp)
         print(", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in row.items()),

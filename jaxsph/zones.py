@@ -15,7 +15,9 @@ layers deep (at least the support radius plus two spacings), on the fluid's latt
   position); a lane whose last particle is a spacing or more from the buffer's back gets a
   new particle one spacing behind it, in a free slot (`kinds.PAD`).
 - **outflow** (`kinds.OUTFLOW`): the pressure is prescribed (``Params.p_out``: the density
-  of that pressure under the Model's EOS) and the velocity extrapolated from the fluid (the
+  of that pressure under the Model's EOS; with ``condition="characteristic"`` p_out plus
+  ρ0 c0 times the mean outward speed of the fluid before the face less the inflows', so that waves leave instead
+  of reflecting) and the velocity extrapolated from the fluid (the
   Shepard average of the fluid neighbours' and its buffer's nearer particles' velocities;
   a particle with neither keeps its own). A fluid particle that crosses the face joins the
   buffer, a buffer particle that comes back rejoins the fluid, and one that leaves the
@@ -45,11 +47,12 @@ import numpy as np
 from jaxsph.errors import ConfigError
 from jaxsph.kinds import FLUID, INFLOW, OUTFLOW, PAD
 
-__all__ = ["PROFILES", "ZONE_KINDS", "Zone", "buffer_mask", "depth_behind", "inflow_velocity", "make_zone_step",
-           "park_positions"]
+__all__ = ["OUTFLOW_CONDITIONS", "PROFILES", "ZONE_KINDS", "Zone", "buffer_mask", "depth_behind", "face_area",
+           "inflow_speed_at", "inflow_velocity", "make_zone_step", "park_positions", "profile_mean"]
 
 ZONE_KINDS = ("inflow", "outflow")
 PROFILES = ("uniform", "parabolic")
+OUTFLOW_CONDITIONS = ("pressure", "characteristic")
 REFILL_GAP = 1.5
 """A lane refill event happens once some lane's gap at the buffer's back reaches this many spacings."""
 
@@ -69,6 +72,12 @@ class Zone:
         ``"parabolic"`` (an outflow has none: ``"uniform"``).
       park_rows: rows of the lattice behind this zone's buffer on which the free slots are
         parked (0: none here). One zone of a scene with zones parks them.
+      condition: an outflow's pressure: ``"pressure"``, p = ``Params.p_out``; or
+        ``"characteristic"``, p = p_out + ρ0 c0 (ū − ū_in), with ū the mean outward speed of
+        the buffer's particles and ū_in the inflows' mean speed carried to this face (their
+        flux over its area): a wave that reaches the face leaves through it instead of
+        being reflected (the upstream-running characteristic is held at its steady value),
+        while the mean pressure stays p_out. Needs an inflow zone.
     """
 
     kind: str
@@ -78,10 +87,17 @@ class Zone:
     spacing: float
     profile: str = "uniform"
     park_rows: int = 0
+    condition: str = "pressure"
 
     def __post_init__(self):
         if self.kind not in ZONE_KINDS:
             raise ConfigError(f"Zone.kind: unknown kind {self.kind!r}; valid kinds are {list(ZONE_KINDS)}")
+        if self.condition not in OUTFLOW_CONDITIONS:
+            raise ConfigError(f"Zone.condition: unknown condition {self.condition!r}; valid conditions are "
+                              f"{list(OUTFLOW_CONDITIONS)}")
+        if self.kind == "inflow" and self.condition != "pressure":
+            raise ConfigError(f"Zone.condition: an inflow prescribes its velocity, it takes no outflow condition "
+                              f"(got {self.condition!r})")
         if self.profile not in PROFILES:
             raise ConfigError(f"Zone.profile: unknown profile {self.profile!r}; valid profiles are {list(PROFILES)}")
         if self.kind == "outflow" and self.profile != "uniform":
@@ -138,6 +154,9 @@ def check_zones(zones, lower, upper, periodic) -> tuple:
                                       f"({zone.spacing:.6g}); the lanes must tile the face")
     if sum(z.park_rows > 0 for z in zones) > 1:
         raise ConfigError("Domain.zones: at most one zone parks the free slots (park_rows > 0)")
+    if any(z.condition == "characteristic" for z in zones) and not any(z.kind == "inflow" for z in zones):
+        raise ConfigError("Domain.zones: a characteristic outflow takes its reference speed from the inflows, "
+                          "and there is none")
     return zones
 
 
@@ -181,6 +200,25 @@ def profile_factor(zone: Zone, x, domain):
             s = (x[:, b] - domain.lower[b]) / (domain.upper[b] - domain.lower[b])
             factor = factor * 4.0 * s * (1.0 - s)
     return factor
+
+
+def face_area(zone: Zone, domain) -> float:
+    """The zone's face: the product of the domain's widths across it (a length in 2D)."""
+    return float(np.prod([domain.upper[b] - domain.lower[b] for b in _transverse(zone, domain)]))
+
+
+def profile_mean(zone: Zone, domain) -> float:
+    """The mean over the face of `profile_factor` (2/3 per walled axis for a parabola)."""
+    if zone.profile == "uniform":
+        return 1.0
+    return (2.0 / 3.0) ** sum(not domain.periodic[b] for b in _transverse(zone, domain))
+
+
+def inflow_speed_at(zone: Zone, zones, domain, t, params):
+    """The mean outward speed that carries the inflows' volume flux through ``zone``'s face."""
+    flux = sum(params.u_in * ramp(t, params) * profile_mean(z, domain) * face_area(z, domain)
+               for z in zones if z.kind == "inflow")
+    return flux / face_area(zone, domain)
 
 
 def ramp(t, params):
@@ -317,19 +355,32 @@ def make_zone_step(model, space, kernel, equation):
         for z, own in zip(zones, member):
             depth = jnp.where(own, depth_behind(z, x, domain), depth)
         rho_f, v_f, seen, overflow = shepard(x, v, rho, kind, depth, idx, params.h)
-        rho_out = equation.density(params.p_out + jnp.zeros((), dtype), params)
-        for z, own in zip(zones, member):
+        rho_out = {}  # per outflow zone: the density of its pressure
+        for i, (z, own) in enumerate(zip(zones, member)):
             if z.kind == "inflow":
                 v = jnp.where(own[:, None], inflow_velocity(z, x, t, params, domain), v)
                 rho = jnp.where(own & seen, rho_f, rho)
             else:
                 v = jnp.where((own & seen)[:, None], v_f, v)
-                rho = jnp.where(own, rho_out, rho)
+                p_b = params.p_out + jnp.zeros((), dtype)
+                if z.condition == "characteristic":
+                    # The fluid's mean outward speed over a band of the buffer's depth before the
+                    # face (the buffer's own Shepard values are smoothed across the lanes, and its
+                    # slow lanes empty sooner, which biases their mean).
+                    ahead = depth_behind(z, x, domain)
+                    band = (kind == FLUID) & (ahead > -z.depth) & (ahead <= 0)
+                    weight = jnp.where(band, m, 0.0)
+                    outward = -z.direction * v[:, z.axis]
+                    mean = jnp.sum(weight * outward) / jnp.maximum(jnp.sum(weight), jnp.finfo(dtype).tiny)
+                    c0 = equation.sound_speed(params.rho0, params)
+                    p_b = p_b + params.rho0 * c0 * (mean - inflow_speed_at(z, zones, domain, t, params))
+                rho_out[i] = equation.density(p_b, params)
+                rho = jnp.where(own, rho_out[i], rho)
         # Moves between kinds at the faces.
         depths = [depth_behind(z, x, domain) for z in zones]
         new_kind = kind
         flux = []
-        for z, own, d in zip(zones, member, depths):
+        for i, (z, own, d) in enumerate(zip(zones, member, depths)):
             if z.kind == "inflow":
                 entered = own & (d <= 0)
                 back = (kind == FLUID) & (d > 0)
@@ -340,7 +391,7 @@ def make_zone_step(model, space, kernel, equation):
                 back = own & (d <= 0)
                 spent = own & (d > z.depth)
                 new_kind = jnp.where(left, OUTFLOW, jnp.where(back, FLUID, jnp.where(spent, PAD, new_kind)))
-                rho = jnp.where(left, rho_out, rho)
+                rho = jnp.where(left, rho_out[i], rho)
                 m = jnp.where(spent, 0.0, m)
                 v = jnp.where(spent[:, None], 0.0, v)
                 rho = jnp.where(spent, params.rho0, rho)

@@ -149,6 +149,54 @@ def test_a_3d_channel_of_a_bad_width_is_refused(kwargs, match):
         js.scenes.open_channel(6, **kwargs)
 
 
+@pytest.fixture(scope="module")
+def ringing():
+    """The ny = 10 channel from its steady solution to t = 3 s, a frame every 0.05 s, with each
+    outflow condition: the mean fluid pressure less the steady solution's, per frame, and the
+    outflow buffer's pressures."""
+    out = {}
+    for condition in js.zones.OUTFLOW_CONDITIONS:
+        scene = js.scenes.open_channel(10, outflow=condition)
+        res = js.simulate(scene, 3.0, n_frames=61)
+        fluid0 = np.asarray(scene.state.kind) == FLUID
+        steady = np.mean(scene.meta["exact_pressure"](np.asarray(scene.state.x)[fluid0, 0]))
+        kinds = res.frames.kind
+        deviation = np.array([res.frames.p[k][kinds[k] == FLUID].mean() - steady for k in range(len(kinds))])
+        out[condition] = (scene, res, deviation, [res.frames.p[k][kinds[k] == OUTFLOW] for k in range(len(kinds))])
+    return out
+
+
+def test_a_characteristic_outflow_lets_waves_leave(ringing):
+    """A velocity inlet and a pressure outlet make the channel a quarter-wave resonator that
+    the start sets ringing; a characteristic outflow (p = p_out + ρ0 c0 (ū − ū_in)) lets the
+    waves out: after the first second the mean pressure swings at most 0.7 times as far from
+    the steady solution's, the buffer takes one pressure per frame, and over the frames that
+    pressure averages to p_out within 2 % of ρ0 c0 ū_in."""
+    scene, res, deviation, _ = ringing["pressure"]
+    _, res_c, deviation_c, buffer_p = ringing["characteristic"]
+    assert res.status.ok and res_c.status.ok
+    late = np.asarray(res.frames.t) >= 1.0
+    print(f"largest |mean p - steady| after t = 1 s: pressure outlet {np.abs(deviation[late]).max():.1f} Pa, "
+          f"characteristic {np.abs(deviation_c[late]).max():.1f} Pa")
+    assert np.abs(deviation_c[late]).max() <= 0.7 * np.abs(deviation[late]).max()
+    for p in buffer_p:
+        assert np.ptp(p) <= 1e-4 * (np.abs(p).max() + 1.0)
+    u_in = scene.meta["u_mean"]
+    impedance = float(scene.params.rho0) * scene.meta["c0"] * u_in
+    assert abs(np.mean([p.mean() for p in buffer_p])) < 0.02 * impedance
+
+
+def test_the_vortex_street_case_takes_its_background_pressure():
+    """2D-2 runs with 2 ρ U_max² of background pressure (its wake opens voids without), 2D-1
+    with none, and a given background overrides the case's."""
+    for case, expected in (("2D-1", 0.0), ("2D-2", 2.0 * 1.0 * 1.5**2)):
+        params = js.scenes.cylinder_channel(12, case=case).params
+        assert float(params.p_background) == pytest.approx(expected) and float(params.p_out) == pytest.approx(expected)
+    assert float(js.scenes.cylinder_channel(12, case="2D-2", background=0.0).params.p_background) == 0.0
+    with pytest.raises(js.ConfigError, match="cylinder_channel: background must be >= 0"):
+        js.scenes.cylinder_channel(12, background=-1.0)
+
+
 def test_body_force_is_archimedes_buoyancy():
     """A block of wall particles in a tank at rest: the fluid pushes it up by ρ g V."""
     scene = js.scenes.hydrostatic_tank(20)
@@ -169,6 +217,13 @@ def test_body_force_is_archimedes_buoyancy():
     (lambda: js.Zone("inflow", 0, 0, -0.1, 0.01), "Zone.depth"),
     (lambda: js.Zone("inflow", 0, 0, 0.1, 0.01, profile="cubic"), "Zone.profile"),
     (lambda: js.Zone("outflow", 0, 1, 0.1, 0.01, profile="parabolic"), "Zone.profile"),
+    (lambda: js.Zone("outflow", 0, 1, 0.1, 0.01, condition="absorbing"), "Zone.condition: unknown condition"),
+    (lambda: js.Zone("inflow", 0, 0, 0.1, 0.01, condition="characteristic"), "an inflow prescribes its velocity"),
+    (lambda: js.Domain((0, 0), (1, 1), (False, False), zones=(js.Zone("outflow", 0, 1, 0.1, 0.1,
+                                                                       condition="characteristic"),)),
+     "characteristic outflow takes its reference speed from the inflows"),
+    (lambda: js.scenes.open_channel(10, outflow="open"), "open_channel: outflow must be one of"),
+    (lambda: js.scenes.cylinder_channel(12, outflow="open"), "cylinder_channel: outflow must be one of"),
     (lambda: js.Domain((0, 0), (1, 1), (True, False), zones=(js.Zone("inflow", 0, 0, 0.1, 0.1),)), "periodic"),
     (lambda: js.Domain((0, 0), (1, 1), (False, False), zones=(js.Zone("inflow", 0, 0, 0.1, 0.3),)), "whole number"),
     (lambda: js.Domain((0, 0), (1, 1), (False, False), zones=(js.Zone("inflow", 0, 0, 0.1, 0.1),

@@ -31,7 +31,7 @@ from jaxsph.scene import Scene
 from jaxsph.scenes._checks import checked
 from jaxsph.scenes._lattice import lattice
 from jaxsph.scenes._walls import wall_layers, wall_particles
-from jaxsph.zones import Zone, park_positions
+from jaxsph.zones import OUTFLOW_CONDITIONS, Zone, park_positions
 
 __all__ = ["SCHAEFER_TUREK", "cylinder_channel", "open_channel"]
 
@@ -42,6 +42,9 @@ SCHAEFER_TUREK = {
 """Schäfer & Turek (1996), Table 3 (2D-1: the mean of the reference interval's bounds is
 quoted; c_D in [5.57, 5.59], c_L in [0.0104, 0.0110], Δp in [0.1172, 0.1176])."""
 
+BACKGROUND = {"2D-1": 0.0, "2D-2": 2.0}
+"""`cylinder_channel`'s background pressure per case, in units of ρ U_max² (see its docstring)."""
+
 
 def _open_model(shifting=False):
     return Model(
@@ -50,7 +53,7 @@ def _open_model(shifting=False):
     )
 
 
-def _open_box(length, height, dx, h, spare, solid=None, width=None):
+def _open_box(length, height, dx, h, spare, solid=None, width=None, outflow="pressure"):
     """Fluid on the lattice of [0, length] × [0, height] (× [0, width], periodic, in 3D; less
     the points ``solid(x)`` marks), the inflow and outflow buffers, the walls along y (over
     the buffers and the parking rows), the parked pool of ``spare`` free slots, and the
@@ -62,10 +65,10 @@ def _open_box(length, height, dx, h, spare, solid=None, width=None):
     lanes = int(round(height / dx)) * int(np.prod([round(w / dx) for w in across]))
     park_rows = max(1, int(math.ceil(spare / lanes)))
     inflow = Zone("inflow", axis=0, side=0, depth=depth, spacing=dx, profile="parabolic", park_rows=park_rows)
-    outflow = Zone("outflow", axis=0, side=1, depth=depth, spacing=dx)
+    outlet = Zone("outflow", axis=0, side=1, depth=depth, spacing=dx, condition=outflow)
     zero = (0.0,) * len(across)
     domain = Domain(lower=(0.0, 0.0) + zero, upper=(length, height) + across,
-                    periodic=(False, False) + (True,) * len(across), zones=(inflow, outflow))
+                    periodic=(False, False) + (True,) * len(across), zones=(inflow, outlet))
     fluid = lattice((0.0, 0.0) + zero, (length, height) + across, dx)
     body = np.zeros((0, dim))
     if solid is not None:
@@ -73,7 +76,7 @@ def _open_box(length, height, dx, h, spare, solid=None, width=None):
         fluid = fluid[~inside]
     buffer_in = lattice((-depth, 0.0) + zero, (0.0, height) + across, dx)
     buffer_out = lattice((length, 0.0) + zero, (length + depth, height) + across, dx)
-    far = max(inflow.reach, outflow.reach)
+    far = max(inflow.reach, outlet.reach)
     walls, _ = wall_particles((-far, 0.0) + zero, (length + far, height) + across, dx, layers,
                               [(False, False), (True, True)] + [(False, False)] * len(across))
     pool = park_positions(inflow, np.arange(park_rows * lanes), domain, np.float64, xp=np)
@@ -110,6 +113,11 @@ def _spare(spare, columns, ny, length, height, dx, t_ramp, layers_across=1):
     return spare or layers_across * (columns * ny + (int(0.03 * length * height / dx**2) if t_ramp > 0 else 0))
 
 
+def _check_outflow(name, outflow):
+    if outflow not in OUTFLOW_CONDITIONS:
+        raise ConfigError(f"{name}: outflow must be one of {list(OUTFLOW_CONDITIONS)}, got {outflow!r}")
+
+
 def _check_model(name, model, dims=(2,)):
     if model.dim not in dims:
         raise ConfigError(f"{name}: the channel is {' or '.join(f'{d}D' for d in dims)}, got model.dim = {model.dim}")
@@ -136,6 +144,7 @@ def open_channel(
     h_over_dx: float = 2.0,
     dim: int = 2,
     width: float | None = None,
+    outflow: str = "pressure",
     dtype=np.float32,
 ) -> Scene:
     """Plane Poiseuille flow through an open channel, from its steady solution.
@@ -156,6 +165,8 @@ def open_channel(
       dim: 2, or 3 for plates periodic across z (the default model then in 3D).
       width: the 3D channel's periodic width W (a whole number of spacings, more than twice
         the default neighbour list's reach h·(1 + skin); None: three support radii).
+      outflow: the outflow zone's condition (`zones.Zone.condition`): ``"pressure"`` or
+        ``"characteristic"`` (waves leave through it).
       dtype: working dtype.
 
     Returns:
@@ -165,6 +176,7 @@ def open_channel(
     """
     if dim not in (2, 3):
         raise ConfigError(f"open_channel: dim must be 2 or 3, got {dim!r}")
+    _check_outflow("open_channel", outflow)
     model = model or _open_model().replace(dim=dim)
     _check_model("open_channel", model, dims=(dim,))
     dx = height / ny
@@ -188,7 +200,7 @@ def open_channel(
                     u_in=u_max, u_ref=u_max, t_ramp=t_ramp)
     across = 1 if width is None else int(round(width / dx))
     spare = _spare(spare, 4, ny, length, height, dx, t_ramp, across)
-    x, kind, m, domain, _, meta = _open_box(length, height, dx, h, spare, width=width)
+    x, kind, m, domain, _, meta = _open_box(length, height, dx, h, spare, width=width, outflow=outflow)
     gradient = 8.0 * rho0 * nu * u_max / height**2
     velocity = _parabola(u_max, height)
 
@@ -233,13 +245,14 @@ def cylinder_channel(
     case: str = "2D-1",
     u_max: float | None = None,
     t_ramp: float = 0.0,
-    background: float = 0.0,
+    background: float | None = None,
     nu: float = 1.0e-3,
     rho0: float = 1.0,
     mach: float = 0.1,
     spare: int = 0,
     model: Model | None = None,
     h_over_dx: float = 2.0,
+    outflow: str = "pressure",
     dtype=np.float32,
 ) -> Scene:
     """Schäfer & Turek's flow past a cylinder in a channel (see the module docstring).
@@ -252,15 +265,20 @@ def cylinder_channel(
       t_ramp: 0 starts the fluid with the channel's parabolic profile; a positive value
         starts it at rest, the inflow rising over t_ramp (``Params.t_ramp``).
       background: a background pressure in units of ρ U_max² (``Params.p_background``, and
-        the outflow's ``Params.p_out``); 0 by default, since the transport velocity keeps
-        the wake's particles apart where its pressure is negative.
+        the outflow's ``Params.p_out``); None takes the case's: 0 for 2D-1, since the
+        transport velocity keeps the wake's particles apart where its pressure is negative,
+        and 2 for 2D-2, whose wake without one opens voids until the run stops on the
+        time-step guard.
       nu: kinematic viscosity; rho0: density; mach: U_max/c0.
       spare: free slots parked behind the inflow (0: 8 columns of the channel, and 3 % of
         the channel for a start from rest).
       model: default as `open_channel`'s with the transport velocity of Adami et al. (2013)
         at ``Params.p_transport`` = ρ c0² (with plain WCSPH the wake clumps and opens voids;
         δ⁺ shifting with a background pressure measured c_D 5–18 % high and twice as noisy).
-      h_over_dx: support radius in units of dx; dtype: working dtype.
+      h_over_dx: support radius in units of dx.
+      outflow: the outflow zone's condition (`zones.Zone.condition`): ``"pressure"`` or
+        ``"characteristic"``.
+      dtype: working dtype.
 
     Returns:
       A `Scene` that starts from the channel's parabolic profile (the cylinder's wake forms
@@ -274,8 +292,11 @@ def cylinder_channel(
         raise ConfigError(f"cylinder_channel: case must be one of {sorted(SCHAEFER_TUREK)}, got {case!r}")
     model = model or _open_model().replace(transport_velocity=True)
     _check_model("cylinder_channel", model)
+    _check_outflow("cylinder_channel", outflow)
     reference = SCHAEFER_TUREK[case]
     u_max = reference["u_max"] if u_max is None else float(u_max)
+    if background is None:
+        background = BACKGROUND[case]
     height, length, diameter, center = 0.41, 2.2, 0.1, (0.2, 0.2)
     dx = height / ny
     length = round(length / dx) * dx  # the channel's length to a whole number of spacings
@@ -288,7 +309,7 @@ def cylinder_channel(
     layers = wall_layers(h, dx)
     spare = _spare(spare, 8, ny, length, height, dx, t_ramp)
     x, kind, m, domain, body, meta = _open_box(length, height, dx, h, spare,
-                                               solid=_circle(center, 0.5 * diameter, dx, layers))
+                                               solid=_circle(center, 0.5 * diameter, dx, layers), outflow=outflow)
 
     profile = _parabola(u_max, height)
     start = 0.0 if t_ramp > 0 else 1.0
