@@ -5,8 +5,8 @@ layers deep (at least the support radius plus two spacings), on the fluid's latt
 
 - **inflow** (`kinds.INFLOW`): the velocity is prescribed, u = ``Params.u_in`` times the
   zone's profile across the face (``"uniform"``, or ``"parabolic"``: 4 s (1 − s) over each
-  transverse axis that is not periodic, u_in its largest value) times the start-up ramp (½(1 − cos(π t /
-  ``Params.t_ramp``)) until t_ramp), pointing into the domain; the density is extrapolated
+  transverse axis that is not periodic, u_in its largest value) times the start-up ramp
+  (½(1 − cos(π t / ``Params.t_ramp``)) until t_ramp), pointing into the domain; the density is extrapolated
   from the fluid (the Shepard average of the fluid neighbours' densities: zeroth order, so
   the face sees no pressure gradient from the buffer; a deeper particle averages over the
   fluid and its buffer's particles nearer the face, so the values reach the whole buffer).
@@ -16,8 +16,8 @@ layers deep (at least the support radius plus two spacings), on the fluid's latt
   new particle one spacing behind it, in a free slot (`kinds.PAD`).
 - **outflow** (`kinds.OUTFLOW`): the pressure is prescribed (``Params.p_out``: the density
   of that pressure under the Model's EOS; with ``condition="characteristic"`` p_out plus
-  ρ0 c0 times the mean outward speed of the fluid before the face less the inflows', so that waves leave instead
-  of reflecting) and the velocity extrapolated from the fluid (the
+  ρ0 c0 times the mean outward speed of the fluid before the face less the inflows', so
+  that waves leave instead of reflecting) and the velocity extrapolated from the fluid (the
   Shepard average of the fluid neighbours' and its buffer's nearer particles' velocities;
   a particle with neither keeps its own). A fluid particle that crosses the face joins the
   buffer, a buffer particle that comes back rejoins the fluid, and one that leaves the
@@ -74,8 +74,8 @@ class Zone:
         parked (0: none here). One zone of a scene with zones parks them.
       condition: an outflow's pressure: ``"pressure"``, p = ``Params.p_out``; or
         ``"characteristic"``, p = p_out + ρ0 c0 (ū − ū_in), with ū the mean outward speed of
-        the buffer's particles and ū_in the inflows' mean speed carried to this face (their
-        flux over its area): a wave that reaches the face leaves through it instead of
+        the fluid over a band of the buffer's depth before the face and ū_in the inflows'
+        mean speed carried to this face (their flux over its area): a wave that reaches the face leaves through it instead of
         being reflected (the upstream-running characteristic is held at its steady value),
         while the mean pressure stays p_out. Needs an inflow zone.
     """
