@@ -2,7 +2,7 @@
 
 On the CPU backend, jaxlib 0.10 hands reductions and elementwise fusions to the YNNPACK
 library by default. SPH sums over neighbour rows of 20–400 slots, where those library
-fusions run slower than XLA's own loops (measured in docs/architecture.md, Compilation).
+fusions run slower than XLA's own loops (docs/architecture.md, Compilation; measured in docs/benchmarks.md, "Compilation, measured").
 `jit` compiles with them off on the CPU backend and leaves other backends alone.
 `simulate`, `sweep` and the experiments compile through it; wrap a `rollout` in ``jaxsph.compiler.jit`` (rather than ``jax.jit``) to
 get the same code.
