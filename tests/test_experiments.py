@@ -1,10 +1,15 @@
-"""The quick modes of the experiment scripts: the rows they write and the facts they show."""
+"""The quick modes of the experiment scripts, run as a user runs them (``python
+experiments/<name>.py --quick --out DIR``): the rows they write and the facts they show."""
 
 import csv
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
-from _experiments import load_experiment as _load
+
+EXPERIMENTS = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "experiments"))
 
 
 def _read(path):
@@ -12,19 +17,34 @@ def _read(path):
         return list(csv.DictReader(f))
 
 
+def _run_quick(name, out):
+    """``python experiments/<name>.py --quick --out out --no-plot`` in a process of its own."""
+    subprocess.run([sys.executable, os.path.join(EXPERIMENTS, f"{name}.py"), "--quick", "--out", str(out), "--no-plot"],
+                   check=True)
+
+
+# What the quick modes promise: the resolutions of each scene (its first, reference variant
+# only), and which of them must converge; the stability maps' (scene, density, EOS).
+QUICK_RESOLUTIONS = {"taylor_green": [12, 24], "poiseuille": [6, 10], "dam_break": [8]}
+CONVERGENT = ("taylor_green", "poiseuille")
+QUICK_MAPS = {("taylor_green", "summation", "linear"), ("taylor_green", "continuity", "linear"),
+              ("dam_break", "continuity", "ideal_gas"), ("dam_break", "continuity", "tait")}
+OUTCOMES = {"stable", "density error > 1%", "blew up", "escape"}
+
+
 @pytest.mark.slow
 def test_speed_vs_accuracy_quick(tmp_path):
-    sva = _load("speed_vs_accuracy")
-    sva.main(["--quick", "--out", str(tmp_path), "--no-plot"])
-    for name in sva.VARIANTS:
+    _run_quick("speed_vs_accuracy", tmp_path)
+    for name, resolutions in QUICK_RESOLUTIONS.items():
         rows = _read(tmp_path / f"speed_vs_accuracy_{name}.csv")
-        reference = next(iter(sva.VARIANTS[name]))
-        assert [(r["variant"], int(r["resolution"])) for r in rows] == [(reference, n) for n in sva.QUICK[name]]
+        variants = {r["variant"] for r in rows}
+        assert len(variants) == 1 and variants.pop().startswith("reference (")  # the reference variant alone
+        assert [int(r["resolution"]) for r in rows] == resolutions
         assert all(r["status"] == "ok" and float(r["wall_s"]) > 0 for r in rows)
         assert any(r["pareto"] == "True" for r in rows)
         errors = [float(r["error"]) for r in rows]
         print(name, errors)
-        if name in sva.CONVERGENT:
+        if name in CONVERGENT:
             # Taylor–Green (nx = 12 → 24) and Poiseuille (ny = 6 → 10) converge.
             assert errors[1] < 0.7 * errors[0]
         else:
@@ -33,13 +53,12 @@ def test_speed_vs_accuracy_quick(tmp_path):
 
 @pytest.mark.slow
 def test_stability_quick(tmp_path):
-    stab = _load("stability")
-    stab.main(["--quick", "--out", str(tmp_path), "--no-plot"])
+    _run_quick("stability", tmp_path)
     rows = _read(tmp_path / "stability_maps.csv")
     maps = {(r["scene"], r["density"], r["eos"]) for r in rows}
-    assert maps == {(name, d, e) for name, pairs in stab.QUICK_MAPS.items() for d, e in pairs}
+    assert maps == QUICK_MAPS
     assert len(rows) == 4 * len(maps)  # 2 time steps × 2 sound speeds each
-    assert {r["outcome"] for r in rows} <= set(stab.OUTCOMES)
+    assert {r["outcome"] for r in rows} <= OUTCOMES
     by = {(r["scene"], r["eos"], r["density"], float(r["dt_over_acoustic"]), float(r["c0_over_U"])): r for r in rows}
     # p = kρ cannot hold a free surface: every ideal-gas dam break throws fluid out of the tank.
     gas = [r for k, r in by.items() if k[0] == "dam_break" and k[1] == "ideal_gas"]
