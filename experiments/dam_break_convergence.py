@@ -12,13 +12,17 @@ noise that does not converge pointwise). For each history the RMS changes betwee
 successive resolutions give the observed order p = log2(‖f_n − f_2n‖ / ‖f_2n − f_4n‖) and the
 Richardson extrapolation f_∞ = f_4n + (f_4n − f_2n)/(2^p − 1), drawn where p >= 0.5.
 
-Writes dam_break_convergence.{csv,png} to ``--out`` (experiments/results; ``_dfsph`` added to the names for
-DFSPH); prints the orders.
+Writes dam_break_convergence.{csv,png} and dam_break_convergence_orders.csv (per history: the
+two RMS changes and the observed order) to ``--out`` (experiments/results; ``_dfsph`` added to
+the names for DFSPH); prints the orders. ``--finest CSV`` reads the finest rung's histories
+from a stored dam_break_convergence.csv (its ``a/N`` column for the ladder's last N) instead of
+running it.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import math
 import os
 
@@ -70,22 +74,32 @@ def main(argv=None):
     parser.add_argument("--ladder", type=int, nargs=3, default=[20, 40, 80])
     parser.add_argument("--scheme", choices=("wcsph", "dfsph"), default="wcsph")
     parser.add_argument("--no-plot", action="store_true")
+    parser.add_argument("--finest", help="a stored dam_break_convergence.csv holding the finest rung's histories")
     add_out(parser)
     args = parser.parse_args(argv)
     suffix = "" if args.scheme == "wcsph" else f"_{args.scheme}"
     fronts, walls = [], []
     for n in args.ladder:
+        if args.finest and n == args.ladder[-1]:
+            with open(args.finest, newline="") as f:
+                stored = list(csv.DictReader(f))
+            fronts.append(np.array([float(r[f"a/{n}"]) for r in stored if r["history"] == "front"]))
+            walls.append(np.array([float(r[f"a/{n}"]) for r in stored if r["history"] == "far-wall pressure"]))
+            print(f"a/{n}: read from {args.finest}", flush=True)
+            continue
         front, wall, res = histories(n, scheme=args.scheme)
         fronts.append(front)
         walls.append(wall)
         print(f"a/{n}: {res.state.n} particles, {res.steps} steps, {res.wall_time:.0f} s, {res.status.message}",
               flush=True)
-    out = {}
+    out, orders = {}, []
     for name, f in (("front", fronts), ("far-wall pressure", walls)):
         p, c1, c2, limit = order_and_limit(np.asarray(f))
         out[name] = limit
+        orders.append(dict(history=name, change_coarse=c1, change_fine=c2, order=p))
         print(f"{name}: RMS changes {c1:.4f} (a/{args.ladder[0]} → a/{args.ladder[1]}), {c2:.4f} "
               f"(a/{args.ladder[1]} → a/{args.ladder[2]}), observed order {p:.2f}")
+    save_rows(os.path.join(args.out, f"dam_break_convergence{suffix}_orders.csv"), orders)
     save_rows(os.path.join(args.out, f"dam_break_convergence{suffix}.csv"), [
         dict(history=name, T=float(t), **{f"a/{n}": float(g[k]) for n, g in zip(args.ladder, f)},
              richardson="" if out[name] is None else float(out[name][k]))

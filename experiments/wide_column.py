@@ -13,12 +13,18 @@ fluid at the wall face, `meta["pressure_probes"]`), with the time and height of 
 impact peak at 0.1 H: the largest reading within ``PEAK_WINDOW`` of the first frame that
 reads more than ½ ρgH.
 
-Writes wide_column.{csv,png} (the pressure histories) to ``--out`` (experiments/results) and prints a summary.
+Writes wide_column.{csv,png} (the pressure histories) and wide_column_summary.csv (per
+resolution: status, whether every fluid particle stayed inside, the closest approach to the
+far face in dx, the first impact peak at 0.1 H) to ``--out`` (experiments/results) and
+prints the summary. ``--compare CSV`` adds the first impact peak of a stored run's
+wide_column.csv (its first resolution; or a table of ``tau`` and ``p_0.1H`` alone) to the
+summary, as the row ``stored``.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import os
 
 import jax
@@ -83,17 +89,33 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description="the wide dam-break column to tau = 8")
     parser.add_argument("--ladder", type=int, nargs="+", default=[40, 80])
     parser.add_argument("--no-plot", action="store_true")
+    parser.add_argument("--compare", help="a stored run's wide_column.csv whose first impact peak to add")
     add_out(parser)
     args = parser.parse_args(argv)
-    histories = {}
+    histories, summary = {}, []
     for n in args.ladder:
         res, tau, p = run(n)
         histories[n] = (tau, p)
         peak = first_peak(tau, p[:, 0])
+        summary.append(dict(resolution=f"H/{n}", particles=res.scene.state.n, steps=res.steps, status=res.status.message,
+                            inside=inside(res), closest_to_far_wall_dx=closest_to_far_wall(res),
+                            first_peak_tau=float("nan") if peak is None else peak[0],
+                            first_peak_p=float("nan") if peak is None else peak[1]))
         print(f"H/{n}: {res.scene.state.n} particles, {res.steps} steps, {res.wall_time:.0f} s, {res.status.message}; "
               f"every fluid particle inside: {inside(res)}; closest to the far face "
               f"{closest_to_far_wall(res):.2f} dx; first impact peak at 0.1 H: "
               + ("none" if peak is None else f"{peak[1]:.2f} ρgH at τ = {peak[0]:.3f}"), flush=True)
+    if args.compare:
+        with open(args.compare, newline="") as f:
+            stored = list(csv.DictReader(f))
+        first = stored[0].get("resolution", "")
+        stored = [r for r in stored if r.get("resolution", "") == first]
+        peak = first_peak(np.array([float(r["tau"]) for r in stored]), np.array([float(r["p_0.1H"]) for r in stored]))
+        row = dict.fromkeys(summary[0], "") if summary else {}
+        row.update(resolution=f"stored {first}".strip(), first_peak_tau=float("nan") if peak is None else peak[0],
+                   first_peak_p=float("nan") if peak is None else peak[1])
+        summary.append(row)
+    save_rows(os.path.join(args.out, "wide_column_summary.csv"), summary)
     save_rows(os.path.join(args.out, "wide_column.csv"), [
         dict(resolution=f"H/{n}", tau=float(t), **{f"p_{y:.1f}H": float(v) for y, v in zip(HEIGHTS, p[k])})
         for n, (tau, p) in histories.items() for k, t in enumerate(tau)])

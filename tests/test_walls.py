@@ -4,6 +4,8 @@ their series solutions, hydrostatics, Ghia et al. (1982) and Martin & Moyce (195
 import csv
 import dataclasses
 import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -16,7 +18,6 @@ from jaxsph.kernels import get_kernel
 from jaxsph.model import kind_block
 from jaxsph.scenes import read_table
 
-from _experiments import load_experiment
 from conftest import rhs_at_start
 
 
@@ -538,11 +539,33 @@ def test_wall_layers_sit_behind_every_face_of_a_tank_of_any_length():
     assert abs(gaps[0] - dx) < 0.01 * dx
 
 
+EXPERIMENTS = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "experiments"))
+DATA = os.path.join(os.path.dirname(__file__), "data")
+"""The reference runs the convergence tests compare with (tests/data/README.md)."""
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _experiment(name, out, *args):
+    """``python experiments/<name>.py --no-plot --out out ARGS`` as a user runs it."""
+    subprocess.run([sys.executable, os.path.join(EXPERIMENTS, f"{name}.py"), "--no-plot", "--out", str(out), *args],
+                   check=True)
+
+
 @pytest.fixture(scope="module")
-def wide_column_h40():
-    wide = load_experiment("wide_column")
-    res, tau, p = wide.run(40)
-    return wide, res, tau, p
+def wide_column_h40(tmp_path_factory):
+    """`experiments/wide_column.py` at H/40, compared with the stored H/80 run: its summary
+    rows and its H/40 pressure histories."""
+    out = tmp_path_factory.mktemp("wide_column")
+    _experiment("wide_column", out, "--ladder", "40", "--compare", os.path.join(DATA, "wide_column_h80.csv"))
+    summary = {r["resolution"]: r for r in _rows(out / "wide_column_summary.csv")}
+    rows = _rows(out / "wide_column.csv")
+    tau = np.array([float(r["tau"]) for r in rows])
+    p = np.array([[float(r[f"p_{y:.1f}H"]) for y in (0.1, 0.2, 0.3, 0.4, 0.5)] for r in rows])
+    return summary, tau, p
 
 
 @pytest.mark.slow
@@ -550,53 +573,36 @@ def test_wide_column_stays_in_its_tank_to_tau_8(wide_column_h40):
     """The column 2H × H in the tank 5.366 H × 3 H at H/40 to τ = 8 (impact, runup and the
     wave that falls back): ok, every fluid particle inside at every frame, and each far-wall
     probe at 0.1 H … 0.5 H reads the fluid's pressure once it arrives."""
-    wide, res, tau, p = wide_column_h40
-    assert res.status.ok and wide.inside(res)
+    summary, tau, p = wide_column_h40
+    assert summary["H/40"]["status"] == "ok" and summary["H/40"]["inside"] == "True"
     assert tau[-1] == pytest.approx(8.0)
     assert np.all(p[tau > 6.0].mean(axis=0) > 0.1)
 
 
-DATA = os.path.join(os.path.dirname(__file__), "data")
-"""The reference runs the convergence tests compare with (tests/data/README.md)."""
-
-
-def _reference_rows(name):
-    with open(os.path.join(DATA, name), newline="") as f:
-        return list(csv.DictReader(f))
-
-
-def _reference_wide_column():
-    rows = _reference_rows("wide_column_h80.csv")
-    return np.array([float(r["tau"]) for r in rows]), np.array([float(r["p_0.1H"]) for r in rows])
-
-
 @pytest.mark.slow
 def test_wide_column_first_impact_peak_at_the_same_time_at_h40_and_h80(wide_column_h40):
-    """The first impact peak at 0.1 H (`experiments/wide_column.py`'s `first_peak`, frames
-    every 0.0025 τ) at H/40 within 0.05 of its τ in the H/80 reference run (tests/data)."""
-    wide, res, tau, p = wide_column_h40
-    fine_tau, fine_p = _reference_wide_column()
-    assert fine_tau[-1] == pytest.approx(8.0)
-    coarse, fine = wide.first_peak(tau, p[:, 0]), wide.first_peak(fine_tau, fine_p)
-    print(f"wide column first impact peak at 0.1 H: H/40 {coarse}, H/80 {fine}")
-    assert abs(coarse[0] - fine[0]) <= 0.05
+    """The first impact peak at 0.1 H (`experiments/wide_column.py`'s summary, frames every
+    0.0025 τ) at H/40 within 0.05 of its τ in the H/80 reference run (tests/data)."""
+    summary, _, _ = wide_column_h40
+    coarse, fine = summary["H/40"], summary["stored"]
+    print(f"wide column first impact peak at 0.1 H: H/40 τ = {coarse['first_peak_tau']}, "
+          f"H/80 τ = {fine['first_peak_tau']}")
+    assert abs(float(coarse["first_peak_tau"]) - float(fine["first_peak_tau"])) <= 0.05
 
 
 @pytest.mark.slow
-def test_dam_break_converges_to_the_richardson_extrapolation():
+def test_dam_break_converges_to_the_richardson_extrapolation(tmp_path):
     """The front Z(T <= 2.5) and the smoothed far-wall pressure (3 <= T <= 5) at a/20 and a/40,
-    with a/80 from the reference run (tests/data): the RMS changes
-    between successive resolutions shrink at an observed order above 0.5."""
-    ladder = load_experiment("dam_break_convergence")
-    rows = _reference_rows("dam_break_a80.csv")
-    finest = {name: np.array([float(r["a/80"]) for r in rows if r["history"] == name])
-              for name in ("front", "far-wall pressure")}
-    runs = [ladder.histories(n) for n in (20, 40)]
-    for k, name in enumerate(("front", "far-wall pressure")):
-        order, change_coarse, change_fine, _ = ladder.order_and_limit(
-            np.asarray([runs[0][k], runs[1][k], finest[name]]))
-        print(f"dam break {name}: RMS changes {change_coarse:.4f}, {change_fine:.4f}, observed order {order:.2f}")
-        assert order > 0.5
+    with a/80 from the reference run (tests/data), by `experiments/dam_break_convergence.py`:
+    the RMS changes between successive resolutions shrink at an observed order above 0.5."""
+    _experiment("dam_break_convergence", tmp_path, "--ladder", "20", "40", "80", "--finest",
+                os.path.join(DATA, "dam_break_a80.csv"))
+    orders = {r["history"]: r for r in _rows(tmp_path / "dam_break_convergence_orders.csv")}
+    assert set(orders) == {"front", "far-wall pressure"}
+    for name, r in orders.items():
+        print(f"dam break {name}: RMS changes {float(r['change_coarse']):.4f}, {float(r['change_fine']):.4f}, "
+              f"observed order {float(r['order']):.2f}")
+        assert float(r["order"]) > 0.5
 
 
 @pytest.mark.slow
