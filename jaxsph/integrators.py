@@ -1,7 +1,7 @@
 """The loop carry and the status-checked step of a scheme.
 
 A step advances the state with the `Scheme` the Model names (`jaxsph.schemes`: leapfrog or
-symplectic-Euler WCSPH), runs the open boundaries' zone step (`jaxsph.zones`), retires the fluid particles that left a non-periodic domain
+symplectic-Euler WCSPH), runs the open boundaries' zone step (`jaxsph.zone_step`), retires the fluid particles that left a non-periodic domain
 (`retire`), checks the new state and, on the first failure, keeps the old one (see
 `status`). The scheme owns its part of the carry (`Carry.scheme`) and its dt limit.
 """
@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph import eos as eos_lib
-from jaxsph import zones
+from jaxsph.zone_step import make_zone_step
 from jaxsph.kernels import get_kernel
 from jaxsph.kinds import FLUID, PAD
 from jaxsph.neighbors import to_box
@@ -201,7 +201,7 @@ def make_step(model, space, neighbor_update=None, rows=None, part=None):
     update = neighbor_update or update_neighbors(space)
     advance = (scheme.make_advance(model, space, rows, update) if part is None
                else scheme.make_advance(model, space, rows, update, part=part))
-    zone_step = zones.make_zone_step(model, space, get_kernel(model.kernel, model.dim), eos_lib.equation(model.eos))
+    zone_step = make_zone_step(model, space, get_kernel(model.kernel, model.dim), eos_lib.equation(model.eos))
 
     def step(carry, params, dt, active=True):
         """One step; with ``active`` False the carry is returned unchanged (batched loops run
