@@ -116,9 +116,9 @@ def make_zone_step(model, space, kernel, equation):
                 if z.condition == "characteristic":
                     # The fluid's mean outward speed over a band of the buffer's depth before the
                     # face (the buffer's own Shepard values are smoothed across the lanes, and its
-                    # slow lanes empty sooner, which biases their mean).
-                    ahead = depth_behind(z, x, domain)
-                    band = (kind == FLUID) & (ahead > -z.depth) & (ahead <= 0)
+                    # slow lanes empty sooner, which biases their mean). The drift moved only the
+                    # buffers, so the fluid's depths from before it hold.
+                    band = (kind == FLUID) & (depths[i] > -z.depth) & (depths[i] <= 0)
                     weight = jnp.where(band, m, 0.0)
                     outward = -z.direction * v[:, z.axis]
                     mean = jnp.sum(weight * outward) / jnp.maximum(jnp.sum(weight), jnp.finfo(dtype).tiny)

@@ -198,8 +198,7 @@ def open_channel(
     c0 = u_max / mach
     params = Params(h=h, rho0=rho0, stiffness=eos_lib.stiffness_for_sound_speed(model.eos, c0, rho0), nu=nu,
                     u_in=u_max, u_ref=u_max, t_ramp=t_ramp)
-    across = 1 if width is None else int(round(width / dx))
-    spare = _spare(spare, 4, ny, length, height, dx, t_ramp, across)
+    spare = _spare(spare, 4, ny, length, height, dx, t_ramp, 1 if width is None else int(round(layers_across)))
     x, kind, m, domain, _, meta = _open_box(length, height, dx, h, spare, width=width, outflow=outflow)
     gradient = 8.0 * rho0 * nu * u_max / height**2
     velocity = _parabola(u_max, height)
