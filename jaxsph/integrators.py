@@ -188,19 +188,19 @@ def _check(model, scheme, state, own, nbrs, params, dt, escaped, dry, part=None,
     return bits, particle, limit, value
 
 
-def make_step(model, space, neighbor_update=None, rows=None, part=None):
+def make_step(model, space, neighbor_update=None, blocks=None, part=None):
     """``step(carry, params, dt) -> carry``: one status-checked step of the Model's scheme.
 
     ``neighbor_update(nbrs, x) -> nbrs`` defaults to jax-md's update (`update_neighbors`);
-    batched runs pass one that rebuilds every member's list together. ``rows``: the static
+    batched runs pass one that rebuilds every member's list together. ``blocks``: the static
     `rhs.RowBlocks` of the scene (or None). ``part``: the device's part of a run split over
     a mesh (`jaxsph.run.slab_part.Part`): its ``before(carry)`` moves particles between devices and
     fills the halo before the scheme steps, and the checks are the mesh's.
     """
     scheme = resolve(model)
     update = neighbor_update or update_neighbors(space)
-    advance = (scheme.make_advance(model, space, rows, update) if part is None
-               else scheme.make_advance(model, space, rows, update, part=part))
+    advance = (scheme.make_advance(model, space, blocks, update) if part is None
+               else scheme.make_advance(model, space, blocks, update, part=part))
     zone_step = make_zone_step(model, space, get_kernel(model.kernel, model.dim), eos_lib.equation(model.eos))
 
     def step(carry, params, dt, active=True):

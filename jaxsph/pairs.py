@@ -90,7 +90,7 @@ class PairVec:
         """The vectors as one array ``[rows, d, k]``."""
         return jnp.stack(jnp.broadcast_arrays(*self.parts), axis=1)
 
-    def rows(self, start: int, stop: int) -> PairVec:
+    def block(self, start: int, stop: int) -> PairVec:
         """Rows ``start`` .. ``stop`` − 1."""
         return PairVec(p[start:stop] for p in self.parts)
 
@@ -190,7 +190,7 @@ class Pairs:
 
 def row_block(pairs: Pairs, start: int, stop: int) -> Pairs:
     """The pairs of the particles ``start`` .. ``stop`` − 1 (their rows of ``pairs``)."""
-    return Pairs(idx=pairs.idx[start:stop], dx=pairs.dx.rows(start, stop), r=pairs.r[start:stop],
+    return Pairs(idx=pairs.idx[start:stop], dx=pairs.dx.block(start, stop), r=pairs.r[start:stop],
                  mask=pairs.mask[start:stop], start=pairs.start + start, offset=pairs.offset)
 
 

@@ -147,7 +147,7 @@ def _added(total, term):
     return term if total is None else total + term
 
 
-def make_rhs(model, space, rows: RowBlocks | None = None, *, equation):
+def make_rhs(model, space, blocks: RowBlocks | None = None, *, equation):
     """Build the right-hand side for ``model`` in the `Space` ``space`` (see module docstring).
 
     ``equation``: the scheme's `eos.Equation` (pressure from ρ, its inverse for the walls,
@@ -155,7 +155,7 @@ def make_rhs(model, space, rows: RowBlocks | None = None, *, equation):
     pressure out (p = 0, no pressure gradient, walls give only their ghost velocity): the
     non-pressure right-hand side of an incompressible scheme, which solves for p itself.
 
-    ``rows`` (static `RowBlocks` or None): with a wall block the wall pass runs over those
+    ``blocks`` (static `RowBlocks` or None): with a wall block the wall pass runs over those
     rows only (`walls.wall_values`); with a fluid block the density rate and the forces are
     evaluated on the fluid rows only (wall rows get zeros, as they would after masking); with
     a block of moving rows the forces and the shift are evaluated on those only (zeros
@@ -168,10 +168,10 @@ def make_rhs(model, space, rows: RowBlocks | None = None, *, equation):
                           "and this right-hand side has none (equation=None); use density_diffusion=False")
     kernel = get_kernel(model.kernel, model.dim)
     terms = model_terms(model)
-    wall_rows = rows.wall if rows is not None else None
+    wall_rows = blocks.wall if blocks is not None else None
     open_domain = bool(getattr(getattr(space, "domain", None), "zones", ()))
-    fluid_rows = rows.fluid if rows is not None and terms.row_block else None
-    moving_rows = rows.moving if rows is not None else None
+    fluid_rows = blocks.fluid if blocks is not None and terms.row_block else None
+    moving_rows = blocks.moving if blocks is not None else None
     if fluid_rows is not None and moving_rows is not None:
         raise ValueError("make_rhs: a fluid block and a block of moving rows do not combine")
 
@@ -198,7 +198,7 @@ def make_rhs(model, space, rows: RowBlocks | None = None, *, equation):
             the rows of the whole list's data, or one per tile (the last tile ends at stop)."""
             lo, hi = span
             if tile is None:
-                return fn(all_pairs if (lo, hi) == (0, n) else all_pairs.rows(lo, hi))
+                return fn(all_pairs if (lo, hi) == (0, n) else all_pairs.block(lo, hi))
             size = min(tile, hi - lo)
             count = -(-(hi - lo) // size)
             starts = jnp.minimum(lo + size * jnp.arange(count, dtype=jnp.int32), hi - size)

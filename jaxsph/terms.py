@@ -76,10 +76,10 @@ class PairData:
     f_ab: jax.Array
     w: jax.Array | None
 
-    def rows(self, start: int, stop: int) -> PairData:
+    def block(self, start: int, stop: int) -> PairData:
         """The data of rows ``start`` .. ``stop`` − 1."""
         w = None if self.w is None else self.w[start:stop]
-        return PairData(row_block(self.pairs, start, stop), self.grad_w.rows(start, stop), self.f_ab[start:stop], w)
+        return PairData(row_block(self.pairs, start, stop), self.grad_w.block(start, stop), self.f_ab[start:stop], w)
 
 
 @dataclasses.dataclass(frozen=True)

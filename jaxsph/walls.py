@@ -53,7 +53,7 @@ def free_slip_velocity(v_wall, v_fluid):
     return v_fluid
 
 
-def wall_values(model, pairs, w, kind, rho, p, v, params, rows=None, *, ghost_velocity, equation) -> WallValues:
+def wall_values(model, pairs, w, kind, rho, p, v, params, block=None, *, ghost_velocity, equation) -> WallValues:
     """Adami's wall pressure, density and ghost velocity (see the module docstring).
 
     Args:
@@ -61,7 +61,7 @@ def wall_values(model, pairs, w, kind, rho, p, v, params, rows=None, *, ghost_ve
       pairs: neighbour `Pairs`; w: kernel values W_ab ``[n, k]``, zero where masked.
       kind: particle kinds ``[n]``; rho, p: fluid densities and pressures ``[n]``;
       v: velocities ``[n, d]`` (prescribed for walls); params: `Params`.
-      rows: optional static ``(start, stop)`` holding every wall particle (the wall block of
+      block: optional static ``(start, stop)`` holding every wall particle (the wall block of
         `rhs.row_blocks`): only those rows are evaluated, the others keep their values.
       ghost_velocity: ``(v_wall, v_fluid) -> ṽ_w`` of the wall condition (`no_slip_velocity`,
         `free_slip_velocity`; `jaxsph.terms.WALLS` maps ``Model.walls`` to one).
@@ -69,9 +69,9 @@ def wall_values(model, pairs, w, kind, rho, p, v, params, rows=None, *, ghost_ve
         scheme that solves for the pressure itself: the walls then keep their ρ and p and
         give only the ghost velocity.
     """
-    if rows is None:
+    if block is None:
         return wall_rows(model, pairs, w, kind, rho, p, v, params, ghost_velocity, equation)
-    start, stop = rows
+    start, stop = block
     part = wall_rows(model, row_block(pairs, start, stop), w[start:stop], kind, rho, p, v, params, ghost_velocity,
                      equation)
     return WallValues(

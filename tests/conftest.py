@@ -50,7 +50,7 @@ def rhs_at_start(scene, model=None, params=None):
     """The right-hand side of ``model`` (default the scene's) at the scene's initial state,
     every row evaluated."""
     sim = js.make_simulation(scene if model is None else scene.replace(model=model))
-    return dataclasses.replace(sim, rows=None).derivatives(scene.state, params or scene.params)
+    return dataclasses.replace(sim, blocks=None).derivatives(scene.state, params or scene.params)
 
 
 def term_acceleration(scene, neighbors=None, **off):

@@ -49,7 +49,7 @@ def test_dam_break_right_hand_side_is_the_same_with_and_without_the_options():
     sim = js.make_simulation(scene)
     s, _ = sim.prepare(scene.state, scene.params)
     nbrs = sim.allocate(s.x)
-    rhs = dataclasses.replace(sim, rows=None).rhs
+    rhs = dataclasses.replace(sim, blocks=None).rhs
 
     def acc(x):
         der = rhs(x, s.v + 0.1, s.rho, s.m, s.kind, nbrs.idx, scene.params.astype(np.float32), 1e-4)

@@ -173,7 +173,7 @@ def test_wall_pass_over_the_wall_block_equals_the_pass_over_every_row():
     p = jnp.asarray(np.where(kind == js.FLUID, 1e3 * rng.random(len(kind)), 0.0))
     args = (pairs, w, jnp.asarray(kind), jnp.asarray(s.rho), p, v, scene.params)
     every = js.walls.wall_values(scene.model, *args, ghost_velocity=ghost, equation=js.eos.equation(scene.model.eos))
-    block = js.walls.wall_values(scene.model, *args, rows=rows, ghost_velocity=ghost,
+    block = js.walls.wall_values(scene.model, *args, block=rows, ghost_velocity=ghost,
                                  equation=js.eos.equation(scene.model.eos))
     assert np.any(np.asarray(every.p)[kind == js.WALL] > 10.0)
     for a, b in zip(jax.tree_util.tree_leaves(every), jax.tree_util.tree_leaves(block)):
@@ -210,7 +210,7 @@ def test_right_hand_side_on_row_blocks_equals_the_full_evaluation(viscosity, den
     rho = s.rho * (1.0 + 0.01 * jnp.asarray(rng.random(scene.state.n)))
     outputs = []
     for rows in (None, blocks):
-        rhs = dataclasses.replace(sim, rows=rows).rhs
+        rhs = dataclasses.replace(sim, blocks=rows).rhs
         outputs.append(jax.jit(lambda x, rhs=rhs: rhs(x, v, rho, s.m, s.kind, nbrs.idx, params, 1e-4))(s.x))
     full, blocked = outputs
     assert float(jnp.max(jnp.abs(full.acc))) > 1.0 and float(jnp.max(jnp.abs(full.drho))) > 1.0
@@ -249,7 +249,7 @@ def test_right_hand_side_in_tiles_equals_the_whole_evaluation(name, monkeypatch)
     n, k = nbrs.idx.shape
 
     def evaluate():
-        rhs = js.rhs.make_rhs(sim.model, sim.space, sim.rows, equation=js.eos.equation(sim.model.eos))
+        rhs = js.rhs.make_rhs(sim.model, sim.space, sim.blocks, equation=js.eos.equation(sim.model.eos))
 
         def f(x):
             return rhs(x, v, rho, state.m, state.kind, nbrs.idx, params, 1e-4)
@@ -385,7 +385,7 @@ def test_model_without_walls_or_diffusion_compiles_fewer_ops():
     def flops(model):
         sim = js.make_simulation(scene.replace(model=model))
         s, params = sim.prepare(scene.state, scene.params)
-        rhs = dataclasses.replace(sim, rows=None).rhs
+        rhs = dataclasses.replace(sim, blocks=None).rhs
         f = jax.jit(lambda x: rhs(x, s.v, s.rho, s.m, s.kind, nbrs.idx, params).acc)
         return f.lower(jnp.asarray(s.x)).compile().cost_analysis()["flops"]
 
@@ -668,7 +668,7 @@ def test_the_right_hand_side_without_pressure_is_gravity_on_a_resting_tank():
     state, params = sim.prepare(scene.state, scene.params)
     idx = sim.allocate(state.x).idx
     args = (state.x, state.v, state.rho, state.m, state.kind, idx, params)
-    bare = js.rhs.make_rhs(sim.model, sim.space, sim.rows, equation=None)(*args)
+    bare = js.rhs.make_rhs(sim.model, sim.space, sim.blocks, equation=None)(*args)
     full = sim.rhs(*args)
     fluid = np.asarray(state.kind) == js.FLUID
     np.testing.assert_array_equal(np.asarray(bare.p), 0.0)

@@ -60,27 +60,27 @@ def regrow(sim, starts: list[Carry]) -> list[Carry]:
         (start,) = starts
         nbrs = sim.allocate(start.state.x, extra_capacity=max(4, start.nbrs.idx.shape[1] // 2))
         return [dataclasses.replace(start, nbrs=nbrs)]
-    rows, cells = starts[0].nbrs.idx.shape[-1], int(starts[0].nbrs.cell_list_capacity)
-    return rebuilt(sim, starts, rows + max(4, rows // 2), cells + max(2, cells // 2))
+    slots, cells = starts[0].nbrs.idx.shape[-1], int(starts[0].nbrs.cell_list_capacity)
+    return rebuilt(sim, starts, slots + max(4, slots // 2), cells + max(2, cells // 2))
 
-def rebuilt(sim, carries: list[Carry], rows: int, cells: int) -> list[Carry]:
-    """A sweep's group ``carries`` with lists of one capacity, at least ``rows`` and
-    ``cells``, built at their positions (one host allocation, then one jitted, vmapped
+def rebuilt(sim, carries: list[Carry], slots: int, cells: int) -> list[Carry]:
+    """A sweep's group ``carries`` with lists of one capacity, at least ``slots`` (neighbour
+    slots per row) and ``cells``, built at their positions (one host allocation, then one jitted, vmapped
     rebuild per group), grown by half again while any of them overflows."""
     x0 = carries[0].state.x[0]
     half_box = 0.5 * np.asarray(sim.space.box, dtype=x0.dtype)
     while True:
         if sim.list_builder.allocates_at_least:
-            template = sim.allocate(x0, at_least=(rows, cells))
+            template = sim.allocate(x0, at_least=(slots, cells))
         else:
             template = sim.allocate(x0)
-            extra = max(0, rows - template.idx.shape[1])
+            extra = max(0, slots - template.idx.shape[1])
             if extra:
                 template = sim.allocate(x0, extra_capacity=extra)
         lists = [_rebuild_program(sim.space)(template, c.state.x, half_box) for c in carries]
         if not any(np.any(a) for a in to_host([nb.did_buffer_overflow for nb in lists])):
             return [dataclasses.replace(c, nbrs=sim.members.shard(nb)) for c, nb in zip(carries, lists)]
-        rows = int(1.5 * template.idx.shape[1]) + 1
+        slots = int(1.5 * template.idx.shape[1]) + 1
         cells = int(1.5 * template.cell_list_capacity) + 1
 
 def resume_groups(sim, starts: list[Carry], stopped: list[Carry], n_steps: list) -> tuple[list, list, list]:
@@ -95,7 +95,7 @@ def resume_groups(sim, starts: list[Carry], stopped: list[Carry], n_steps: list)
     takes no step. Every group's list is rebuilt, at the capacity, at the state it goes
     on from."""
     flag = int(StatusFlag.NEIGHBOR_OVERFLOW)
-    rows = max(c.nbrs.idx.shape[-1] for c in (*starts, *stopped))
+    slots = max(c.nbrs.idx.shape[-1] for c in (*starts, *stopped))
     cells = max(int(c.nbrs.cell_list_capacity) for c in (*starts, *stopped))
     overflowed, over = [], []
     for c in stopped:
@@ -104,7 +104,7 @@ def resume_groups(sim, starts: list[Carry], stopped: list[Carry], n_steps: list)
         codes = np.atleast_1d(codes)
         overflowed += [(sim.allocate(x[m]), int(codes[m])) for m in members]
         over.append(len(members) > 0)
-    rows, cells = sized_capacities(rows, cells, overflowed)
+    slots, cells = sized_capacities(slots, cells, overflowed)
     bases, steps_left, pending = [], [], []
     for start, stop, n, grew in zip(starts, stopped, n_steps, over):
         if grew:
@@ -113,7 +113,7 @@ def resume_groups(sim, starts: list[Carry], stopped: list[Carry], n_steps: list)
         else:
             bases.append(stop), steps_left.append(n)
         pending.append(grew)
-    return rebuilt(sim, bases, rows, cells), steps_left, pending
+    return rebuilt(sim, bases, slots, cells), steps_left, pending
 
 def resume(sim, stopped: list[Carry]) -> list[Carry]:
     """The carry an overflowed chunk returned (its last good state: positions, velocities,
@@ -134,21 +134,21 @@ def resume(sim, stopped: list[Carry]) -> list[Carry]:
     status = stop.status & ~int(StatusFlag.NEIGHBOR_OVERFLOW)
     return [dataclasses.replace(stop, nbrs=nbrs, status=status)]
 
-def sized_capacities(rows: int, cells: int, overflowed) -> tuple[int, int]:
-    """Row and cell capacities for lists regrown after an overflow of lists of ``rows``
-    and ``cells``: at least those of the lists allocated at each overflowed state (the
+def sized_capacities(slots: int, cells: int, overflowed) -> tuple[int, int]:
+    """Slot and cell capacities for lists regrown after an overflow of lists of ``slots``
+    (neighbour slots per row) and ``cells``: at least those of the lists allocated at each overflowed state (the
     allocation's margins at the density there), and where that is no more than before, a
-    quarter more room for the rows or the cells that ran out (``overflowed``: pairs of
+    quarter more room for the slots or the cells that ran out (``overflowed``: pairs of
     such a list and the overflowed list's jax-md partition error code)."""
-    new_rows, new_cells, code = rows, cells, 0
+    new_slots, new_cells, code = slots, cells, 0
     for need, member_code in overflowed:
-        new_rows, new_cells = max(new_rows, need.idx.shape[1]), max(new_cells, int(need.cell_list_capacity))
+        new_slots, new_cells = max(new_slots, need.idx.shape[1]), max(new_cells, int(need.cell_list_capacity))
         code |= member_code
     errors = partition.PartitionErrorCode
-    if code & errors.NEIGHBOR_LIST_OVERFLOW and new_rows <= rows:
-        new_rows = rows + max(4, rows // 4)
+    if code & errors.NEIGHBOR_LIST_OVERFLOW and new_slots <= slots:
+        new_slots = slots + max(4, slots // 4)
     if code & errors.CELL_LIST_OVERFLOW and new_cells <= cells:
         new_cells = cells + max(2, cells // 4)
-    if (new_rows, new_cells) == (rows, cells):  # no code to go by: grow both
-        new_rows, new_cells = rows + max(4, rows // 4), cells + max(2, cells // 4)
-    return new_rows, new_cells
+    if (new_slots, new_cells) == (slots, cells):  # no code to go by: grow both
+        new_slots, new_cells = slots + max(4, slots // 4), cells + max(2, cells // 4)
+    return new_slots, new_cells

@@ -14,7 +14,7 @@
     sim.pair_data(x)                  # pair geometry and kernel values at positions x
     sim.recover(starts, stopped, n_steps, pending)   # carries to go on with after an overflow
 
-``sim.rows`` are the scene's static row blocks (`rhs.row_blocks`). A sweep's simulation
+``sim.blocks`` are the scene's static row blocks (`rhs.row_blocks`). A sweep's simulation
 (``members=MemberGroups(width, mesh)``) runs groups of ``width`` members on each device of
 ``mesh``: its chunk and `init` take carries and `Params` with a leading member axis.
 
@@ -59,7 +59,7 @@ __all__ = ["Simulation", "make_simulation"]
 
 
 @functools.lru_cache(maxsize=32)
-def _chunk_program(model, terms, scheme, space, rows, members, skin):
+def _chunk_program(model, terms, scheme, space, blocks, members, skin):
     """The compiled chunk loop of one run (``members`` None) or of one group of members.
 
     ``terms`` and ``scheme`` (the Model's registry entries) are part of the key, so that
@@ -68,7 +68,7 @@ def _chunk_program(model, terms, scheme, space, rows, members, skin):
     del terms, scheme  # keys only: make_step reads the registries again
     adaptive_dt = model.time_step == "adaptive"
     if members is None:
-        return jit(make_chunk(make_step(model, space, rows=rows), adaptive_dt=adaptive_dt))
+        return jit(make_chunk(make_step(model, space, blocks=blocks), adaptive_dt=adaptive_dt))
     box = np.asarray(space.box, dtype=space.dtype)  # a constant of the program (jnp.asarray would compile one)
 
     def update(nbrs, x):
@@ -88,14 +88,14 @@ def _chunk_program(model, terms, scheme, space, rows, members, skin):
 
     if members.width == 1:
         # One member per device runs the solo program (its own neighbour update).
-        solo = make_chunk(make_step(model, space, rows=rows), adaptive_dt=adaptive_dt)
+        solo = make_chunk(make_step(model, space, blocks=blocks), adaptive_dt=adaptive_dt)
 
         def local(carry, params, dt, n_steps, t_frame):
             squeeze = functools.partial(jax.tree_util.tree_map, lambda a: a[0])
             out = solo(squeeze(carry), squeeze(params), dt[0], n_steps[0], t_frame)
             return jax.tree_util.tree_map(lambda a: a[None], out)
     else:
-        step = make_step(model, space, neighbor_update=update, rows=rows)
+        step = make_step(model, space, neighbor_update=update, blocks=blocks)
         local = jax.vmap(make_chunk(step, axis_name=MEMBERS, adaptive_dt=adaptive_dt), in_axes=(0, 0, 0, 0, None),
                          axis_name=MEMBERS)
     if members.mesh is not None:
@@ -123,7 +123,7 @@ class Simulation:
 
     Attributes:
       model: the `Model`; space: the `Space`; list_builder: the `ListBuilder`;
-      neighbors: the `NeighborConfig`; rows: the static `RowBlocks` (or None);
+      neighbors: the `NeighborConfig`; blocks: the static `RowBlocks` (or None);
       dtype: the working dtype; members: the sweep's `MemberGroups` (None for one run);
       h: the support radius the neighbour functions were made for.
     """
@@ -132,7 +132,7 @@ class Simulation:
     space: object
     list_builder: object
     neighbors: NeighborConfig
-    rows: object
+    blocks: object
     dtype: np.dtype
     members: MemberGroups | None = None
 
@@ -142,12 +142,12 @@ class Simulation:
     def chunk(self):
         """The compiled chunk loop (`make_chunk`) of this scene, from the `_chunk_program` cache."""
         skin = self.neighbors.skin * self.h if self.members else None
-        return _chunk_program(self.model, model_terms(self.model), self.scheme, self.space, self.rows, self.members,
+        return _chunk_program(self.model, model_terms(self.model), self.scheme, self.space, self.blocks, self.members,
                               skin)
 
     @property
     def step(self):
-        return make_step(self.model, self.space, rows=self.rows)
+        return make_step(self.model, self.space, blocks=self.blocks)
 
     @property
     def scheme(self):
@@ -157,7 +157,7 @@ class Simulation:
     @property
     def rhs(self):
         """The scheme's right-hand side (`rhs.make_rhs` with its EOS, or without pressure)."""
-        return self.scheme.make_rhs(self.model, self.space, self.rows)
+        return self.scheme.make_rhs(self.model, self.space, self.blocks)
 
     def kept(self, carry):
         """What a frame keeps of ``carry``'s scheme state beyond its `State` (the scheme's
@@ -254,5 +254,5 @@ def make_simulation(scene, neighbors: NeighborConfig | None = None, *,
     list_builder = make_list_builder(space, h, neighbors.skin * h, neighbors.capacity_multiplier, neighbors.build)
     return Simulation(model=scene.model, space=space, list_builder=list_builder, neighbors=neighbors,
                       # Kinds change at open boundaries: no row is known to stay fluid or wall.
-                      rows=None if scene.domain.zones else row_blocks(scene.model, scene.state.kind), dtype=dtype,
+                      blocks=None if scene.domain.zones else row_blocks(scene.model, scene.state.kind), dtype=dtype,
                       members=members, h=h)

@@ -110,7 +110,7 @@ def rollout(
     if state is None:
         state = host_state
     else:  # the row blocks of the given kinds (none where they are traced)
-        sim = dataclasses.replace(sim, rows=None if sim.space.domain.zones else row_blocks(sim.model, state.kind))
+        sim = dataclasses.replace(sim, blocks=None if sim.space.domain.zones else row_blocks(sim.model, state.kind))
     split = None if mesh is None else SplitRollout(scene, sim, mesh)
     if split is None:
         carry = sim.init(state, params, nbrs, differentiable=True)

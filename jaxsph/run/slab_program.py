@@ -24,8 +24,8 @@ def split_step(model, space, layout: Layout):
     """One device's step of a split run (`integrators.make_step` with its `Part`)."""
     part = Part(layout, space, resolve(model).particle_fields)
     # The halo rows need their density and wall values, not their accelerations.
-    rows = RowBlocks(None, None, (0, layout.owned)) if layout.devices > 1 else None
-    return make_step(model, space, neighbor_update=part.update, rows=rows, part=part)
+    blocks = RowBlocks(None, None, (0, layout.owned)) if layout.devices > 1 else None
+    return make_step(model, space, neighbor_update=part.update, blocks=blocks, part=part)
 
 
 def carry_specs(structure, fields=None):
@@ -35,10 +35,10 @@ def carry_specs(structure, fields=None):
     carry = jax.tree_util.tree_unflatten(structure, [0] * structure.num_leaves)
     split = PartitionSpec(AXIS)
     whole = jax.tree_util.tree_map(lambda _: PartitionSpec(), carry)
-    rows, run = split_own(carry.scheme, fields)
+    per_particle, run = split_own(carry.scheme, fields)
     return dataclasses.replace(
         whole, state=jax.tree_util.tree_map(lambda _: split, carry.state),
-        scheme=join_own(jax.tree_util.tree_map(lambda _: split, rows),
+        scheme=join_own(jax.tree_util.tree_map(lambda _: split, per_particle),
                         jax.tree_util.tree_map(lambda _: PartitionSpec(), run), fields),
         nbrs=jax.tree_util.tree_map(lambda _: split, carry.nbrs))
 

@@ -301,13 +301,13 @@ def _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, 
     n_times = len(frame_times(t_end, n_frames))
     group = members.group
     kept = list(range(b0, min(b0 + size, count)))
-    rows = np.asarray(kept + [kept[-1]] * (size - len(kept)))
+    picks = np.asarray(kept + [kept[-1]] * (size - len(kept)))
     groups = []
     for g0 in range(0, size, group):
-        group_params = members.shard(_take(host_batch, rows[g0:g0 + group]))
+        group_params = members.shard(_take(host_batch, picks[g0:g0 + group]))
         groups.append(Group(sim.init(state0, group_params, nbrs0), group_params, None, None))
     limits = np.concatenate([np.atleast_1d(a) for a in to_host([g.carry.dt_stable for g in groups])])
-    plan = plan_steps(scene.model, np.asarray(batch.dt, float)[rows], limits, t_end, n_frames, max_steps)
+    plan = plan_steps(scene.model, np.asarray(batch.dt, float)[picks], limits, t_end, n_frames, max_steps)
     dt, n_sub = plan.dt, plan.n_steps
     for k, g in enumerate(groups):
         part = slice(k * group, (k + 1) * group)
@@ -333,12 +333,12 @@ def _run_batch(sim, scene, batch, host_batch, state0, nbrs0, members, b0, size, 
     def stacked(field, rows_kept=size):
         return np.stack([np.concatenate([getattr(s, field) for s in frame])[:rows_kept] for frame in host], axis=1)
 
-    # The pressure of all `size` rows (padding included), so that every batch calls one program.
+    # The pressure of all `size` members (padding included), so that every batch calls one program.
     rho = stacked("rho")
     kept_frames = [stack_kept(frame) for frame in store.kept]  # each [members, ...] or None
     kept_all = None if kept_frames[0] is None else np.stack(
         [k.reshape((-1,) + k.shape[2:]) for k in kept_frames], axis=1)
-    p = sim.pressure(rho, kept_all, _take(host_batch, rows))[:keep]
+    p = sim.pressure(rho, kept_all, _take(host_batch, picks))[:keep]
     final = to_host([(c.status, c.fail_step, c.t, c.fail_particle, c.step, c.dt_min, c.dt_max, c.fail_value)
                      for c in carries])
     code, fail_step, t_fail, particle, steps, low, high, value = (np.concatenate(col)[:keep] for col in _zip(*final))

@@ -5,7 +5,7 @@ with a state of their own). It owns
 
 - its carry state (`integrators.Carry.scheme`): leapfrog's cached acceleration and shift,
   DFSPH's pressure, warm starts and solver counts; made by ``blank``;
-- its step, ``make_advance(model, space, rows, neighbor_update)`` →
+- its step, ``make_advance(model, space, blocks, neighbor_update)`` →
   ``advance(own, state, nbrs, params, dt) -> (state, own, nbrs)``, unchecked (the status
   check around it is `integrators.make_step`'s); a scheme that runs split over devices
   (``mesh_ready``) also takes ``part=``, the device's `jaxsph.run.slab_part.Part` (its

@@ -128,8 +128,8 @@ def _blank(model, state) -> DfsphState:
                       failed=zeros((), np.bool_), worst=zeros((), np.int32), accel=zeros(()))
 
 
-def _rhs(model, space, rows):
-    return make_rhs(model, space, rows, equation=None)
+def _rhs(model, space, blocks):
+    return make_rhs(model, space, blocks, equation=None)
 
 
 def _limit(model, params, state, own, force=True):
@@ -240,14 +240,14 @@ class _Operator:
         return jnp.where(self.fluid[:, None], -dt * a, 0.0)
 
 
-def _make_advance(model, space, rows, update, part=None):
+def _make_advance(model, space, blocks, update, part=None):
     """The step; ``part`` (a run split over devices, `jaxsph.run.slab_part.Part`): the values
     the step computes for the halo rows from incomplete neighbourhoods (the solves' warm
     starts and increments, the velocity after the non-pressure accelerations, which are
     the owned rows' alone) are refilled from their owners, and the errors, the largest
     acceleration and the worst particle are the mesh's."""
     kernel = get_kernel(model.kernel, model.dim)
-    rhs = _rhs(model, space, rows)
+    rhs = _rhs(model, space, blocks)
 
     def advance(own, s, nbrs, params, dt):
         refill = (lambda a: a) if part is None else (lambda a: part.refill(a, nbrs))
@@ -268,14 +268,14 @@ def _make_advance(model, space, rows, update, part=None):
         op = _Operator.build(pairs.idx, pairs.dx * f_ab, pairs.mask, s.m, s.kind)
         fixed = model.solver_iterations
 
-        def solved(which, v, warm, rows):
-            pb = Problem(v=v, warm=warm, op=op, rho=rho, dt=dt, params=params, rows=rows,
+        def solved(which, v, warm, solved_rows):
+            pb = Problem(v=v, warm=warm, op=op, rho=rho, dt=dt, params=params, solved_rows=solved_rows,
                          halo=None if part is None else nbrs)
             solve = Solve(which, part)
             return iterate(solve, pb, fixed) if fixed else converged(solve, pb)
 
-        def predicted(which, v, rows):
-            pb = Problem(v=v, warm=jnp.zeros_like(rho), op=op, rho=rho, dt=dt, params=params, rows=rows)
+        def predicted(which, v, solved_rows):
+            pb = Problem(v=v, warm=jnp.zeros_like(rho), op=op, rho=rho, dt=dt, params=params, solved_rows=solved_rows)
             return Solve(which).residual(pb, v) > 0
 
         warm = refill(jnp.where(predicted(DIVERGENCE, s.v, crowded), params.warm_start * own.k_divergence, 0.0))

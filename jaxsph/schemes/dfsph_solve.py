@@ -43,7 +43,7 @@ class Problem:
     rho: jax.Array
     dt: jax.Array
     params: object
-    rows: jax.Array
+    solved_rows: jax.Array
     halo: object = None
 
 
@@ -62,14 +62,14 @@ class Solve:
     def linear(self, pb, dv):
         """The residual's change with the velocity change ``dv`` ``[n]``."""
         rate = pb.op.rate(dv)
-        return jnp.where(pb.rows, rate if self.which == DIVERGENCE else pb.dt * rate, 0.0)
+        return jnp.where(pb.solved_rows, rate if self.which == DIVERGENCE else pb.dt * rate, 0.0)
 
     def residual(self, pb, v):
         """The residual before its clamp ``[n]``: the density rate (divergence solve) or the
         predicted density's excess over ρ0 (density solve), zero off the rows."""
         if self.which == DIVERGENCE:
             return self.linear(pb, v)
-        return jnp.where(pb.rows, pb.rho + self.linear(pb, v) - pb.params.rho0, 0.0)
+        return jnp.where(pb.solved_rows, pb.rho + self.linear(pb, v) - pb.params.rho0, 0.0)
 
     def scale(self, pb):
         safe = self.safe_dt(pb)
@@ -155,7 +155,7 @@ def _converged_jvp(solve, primals, tangents):
     out = iterate(solve, pb)
     k = out[1]
     dtype = k.dtype
-    active = (k > 0) & pb.rows & (pb.dt > 0)
+    active = (k > 0) & pb.solved_rows & (pb.dt > 0)
     mask = active.astype(dtype)
 
     def velocity(p, kk):

@@ -56,8 +56,8 @@ def _blank(model, state) -> WcsphState:
     return WcsphState(acc=zeros, shift=zeros if model.shifting is not None else None)
 
 
-def _rhs(model, space, rows):
-    return make_rhs(model, space, rows, equation=eos_lib.equation(model.eos))
+def _rhs(model, space, blocks):
+    return make_rhs(model, space, blocks, equation=eos_lib.equation(model.eos))
 
 
 def _limit(model, params, state, own):
@@ -73,10 +73,10 @@ def _pressure(model, rho, kept, params):
 
 
 def _make_advance(leapfrog: bool):
-    def make_advance(model, space, rows, update, part=None):
+    def make_advance(model, space, blocks, update, part=None):
         # Split over devices, `Part.before` refills the halo with the whole state: nothing of
         # the step needs the mesh.
-        rhs = _rhs(model, space, rows)
+        rhs = _rhs(model, space, blocks)
         shifting = model_terms(model).shifting
 
         def evaluate(s, x, v, nbrs, params, rho_dt=0.0, v_transport=None):
