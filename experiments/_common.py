@@ -2,7 +2,7 @@
 that write a table or a figure (atomically, through `jaxsph.io.atomic_path`, saying where).
 
 The scripts import it as ``_common`` (``python experiments/<name>.py`` puts this folder on
-``sys.path``; `tests/_experiments.py` does the same for the tests that load a script).
+``sys.path``).
 """
 
 from __future__ import annotations

@@ -54,6 +54,7 @@ import jaxsph as js
 from jaxsph.io import atomic_path
 from jaxsph.neighbors import to_box
 from _common import RESULTS
+from benchmark_report import memory_words as _memory, speed_chart, summary, table
 
 SEED_MODEL = js.Model(kernel="cubic_spline", density="summation", eos="linear", viscosity="morris")
 
@@ -498,222 +499,15 @@ PARTS = ("taylor_green", "taylor_green_3d", "sweep", "memory", "dam_break", "sta
          "split")
 
 
-def _memory(row) -> str:
-    return f"{row['peak_rss_bytes'] / 2**30:.2f} GiB ({row['peak_rss_bytes'] / row['particles'] / 1e3:.1f} kB/particle)"
-
-
-def table(data) -> str:
-    """The README's speed tables (Markdown) from benchmark.json: the throughput of the
-    Taylor–Green loop and of sweeps, the dam breaks' wall time and memory, and a fresh
-    script's start (each table one run of its part)."""
-    info = data["info"]
-    rows = ["| case | particles | M particle-steps/s (warm runs) | ns per particle-step | steps alone, M/s "
-            "| numba step, M/s (before, after) | jaxsph / numba (warm runs) | jaxsph / numba (steps alone) "
-            "| list regrowths in a run | fixed cost of a call | compiling |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for r in data.get("taylor_green", []):
-        alone = f"{r['step_particle_steps_per_s'] / 1e6:.2f}" if "step_particle_steps_per_s" in r else "–"
-        bracket = r.get("numba_particle_steps_per_s_before_after")
-        drift = f" ({bracket[0] / 1e6:.2f}, {bracket[1] / 1e6:.2f})" if bracket else ""
-        numba = ("– | – | –" if "ratio_to_numba" not in r else
-                 f"{r['numba_particle_steps_per_s'] / 1e6:.2f}{drift} | {r['ratio_to_numba']:.2f} | "
-                 + (f"{r['step_ratio_to_numba']:.2f}" if "step_ratio_to_numba" in r else "–"))
-        overhead = f"{r['call_overhead_s']:.2f} s" if "call_overhead_s" in r else "–"
-        rows.append(f"| Taylor–Green 2D, seed physics, nx = {r['nx']}, {r['dtype']}, {r['steps']} steps | "
-                    f"{r['particles']:,} | {r['particle_steps_per_s'] / 1e6:.2f} | {r['ns_per_particle_step']:.0f} | "
-                    f"{alone} | {numba} | {r.get('neighbor_regrowths', '–')} | {overhead} | "
-                    f"{r['compile_time_s']:.1f} s |")
-    sweeps = ["| case | particles | M member-particle-steps/s | solo runs of the same members | compiling |",
-              "| --- | --- | --- | --- | --- |"]
-    for r in data.get("sweep", []):
-        width = "" if r["vectorize"] == "default" else f", vectorize = {r['vectorize']}"
-        sweeps.append(f"| sweep of {r['members']} Taylor–Green members (nx = {r['nx']}{width}), per member | "
-                      f"{r['particles']:,} | {r['member_particle_steps_per_s'] / 1e6:.2f} | "
-                      f"{r['solo_particle_steps_per_s'] / 1e6:.2f} | {r['compile_time_s']:.1f} s |")
-    dams = ["| case | particles | M particle-steps/s | wall time | compiling | peak memory | numba step (2D, nx = 200) right after, M/s |",
-            "| --- | --- | --- | --- | --- | --- | --- |"]
-
-    def reference(r):
-        value = r.get("numba_nx200_particle_steps_per_s")
-        return "–" if value is None else f"{value / 1e6:.2f}"
-
-    for r in data.get("dam_break", []):
-        if "T_end" in r:
-            setting = ("defaults" if r["cfl"] == 0.125 and r["skin"] == js.neighbors.SKIN[2]
-                       else f"cfl {r['cfl']}, skin {r['skin']} h")
-            runs = ", ".join(f"{w:.1f}" for w in r["wall_time_s_runs"])
-            dams.append(f"| dam break 2D, dx = a/{round(1 / r['dx_over_a'])}, to T = {r['T_end']:g}, {setting} | "
-                        f"{r['particles']:,} | {r['particle_steps_per_s'] / 1e6:.2f} | {r['wall_time_s']:.1f} s "
-                        f"(median of {runs} s, fresh processes) | {r['compile_time_s']:.1f} s | {_memory(r)} | {reference(r)} |")
-            if "numba_same_scheme" in r:
-                ref = r["numba_same_scheme"]
-                runs = ", ".join(f"{w:.1f}" for w in ref["wall_time_s_runs"])
-                dams.append(f"| the same run in hand-written numba (`numba_dam_break.py`: the same scheme and step "
-                            f"rule, {ref['steps']:,} steps against {r['steps']:,}, front {ref['front']:.2f} a against "
-                            f"{r['front']:.2f} a) | {ref['particles']:,} | {ref['particle_steps_per_s'] / 1e6:.2f} | "
-                            f"{ref['wall_time_s']:.1f} s (median of {runs} s) | its compilation excluded | – | – |")
-        else:
-            dams.append(f"| dam break 3D, dx = a/{round(1 / r['dx_over_a'])}, cubic spline | {r['particles']:,} | "
-                        f"{r['particle_steps_per_s'] / 1e6:.2f} | – | – | {_memory(r)} | {reference(r)} |")
-    tgv3 = ["| case | particles | M particle-steps/s | list regrowths in a run | compiling | peak memory "
-            "| numba step (2D, nx = 200) right after, M/s |",
-            "| --- | --- | --- | --- | --- | --- | --- |"]
-    # Rows stored without the skin they ran with, or with another one, are not the code's.
-    for r in (r for r in data.get("taylor_green_3d", []) if r.get("skin") == js.neighbors.SKIN[3]):
-        tgv3.append(f"| Taylor–Green 3D, seed physics, nx = {r['nx']} | {r['particles']:,} | "
-                    f"{r['particle_steps_per_s'] / 1e6:.2f} | {r.get('neighbor_regrowths', '–')} | "
-                    f"{r['compile_time_s']:.1f} s | {_memory(r)} | {reference(r)} |")
-    if len(tgv3) == 2:
-        tgv3 = ["(no rows at the current default skin: run `--only taylor_green_3d`)"]
-    startup = ""
-    if "startup" in data:
-        r = data["startup"]
-        runs = ", ".join(f"{t:.2f}" for t in r["import_s_runs"])
-        startup = ("\n\nA fresh script (`--only startup`, medians of three fresh processes):\n\n"
-                   "| import jaxsph | first `simulate` (default Taylor–Green, nx = 50) | its compiling | compilations "
-                   "| a full `import jax_md` afterwards |\n| --- | --- | --- | --- | --- |\n"
-                   f"| {r['import_s']:.2f} s ({runs} s) | {r['first_simulate_s']:.2f} s | {r['compile_s']:.2f} s | "
-                   f"{r['compilations']} | {r['import_jax_md_after_s']:.2f} s |")
-    splash = ""
-    if "splishsplash" in data:
-        ours, theirs = data["splishsplash"]["jaxsph"], data["splishsplash"]["splishsplash"]
-        runs = ", ".join(f"{w:.1f}" for w in ours["wall_time_s_runs"])
-        lines = ["| code, method, time step | particles (fluid + walls) | steps | wall time | simulated s per wall s "
-                 "| M particle-steps/s | every fluid particle in the tank | front at t = 1 s |",
-                 "| --- | --- | --- | --- | --- | --- | --- | --- |",
-                 f"| jaxsph `dam_break(dx=1/33)` defaults (δ-SPH, Wendland h = 3·dx, adaptive dt "
-                 f"{ours['dt_min']:.3g}–{ours['dt_max']:.3g} s) | {ours['fluid']:,} + {ours['particles'] - ours['fluid']:,} "
-                 f"| {ours['steps']:,} | {ours['wall_time_s']:.1f} s (median of {runs} s, fresh processes; "
-                 f"{ours['compile_time_s']:.1f} s compiling) | {ours['simulated_s_per_wall_s']:.3f} "
-                 f"({ours['simulated_s_per_wall_s_after_compile']:.3f} after compiling) | "
-                 f"{ours['particle_steps_per_s'] / 1e6:.2f} | {'yes' if ours['inside'] else 'no'} | {ours['front']:.2f} a |"]
-        for r in theirs:
-            step = f"dt = {r['dt']:.3g} s (jaxsph's mean)" if r["dt"] else f"its CFL rule (cflFactor 0.5), dt ≤ {r['dt_max']:.3g} s"
-            runs = ", ".join(f"{w:.1f}" for w in r["steps_wall_s_runs"])
-            lines.append(f"| SPlisHSPlasH {r['method']} (cubic spline, support 2·dx), {step} | {r['fluid']:,} + "
-                         f"{r['boundary']:,} | {r['steps']:,} | {r['steps_wall_s']:.1f} s (median of {runs} s) | "
-                         f"{r['simulated_s_per_wall_s']:.3f} | {r['particle_steps_per_s'] / 1e6:.2f} | "
-                         f"{'yes' if r['inside'] else 'no'} | {r['front']:.2f} a |")
-        if "numba_same_scheme" in data["splishsplash"]:
-            ref = data["splishsplash"]["numba_same_scheme"]
-            runs = ", ".join(f"{w:.1f}" for w in ref["wall_time_s_runs"])
-            lines.append(f"| jaxsph's scheme in hand-written numba (`numba_dam_break.py`, its compilation excluded) | "
-                         f"{ref['fluid']:,} + {ref['particles'] - ref['fluid']:,} | {ref['steps']:,} | "
-                         f"{ref['wall_time_s']:.1f} s (median of {runs} s) | {ref['simulated_s_per_wall_s']:.3f} | "
-                         f"{ref['particle_steps_per_s'] / 1e6:.2f} | {'yes' if ref['inside'] else 'no'} | "
-                         f"{ref['front']:.2f} a |")
-        incompressible = ["| dx | code, method | particles (fluid + walls) | steps (mean dt) | wall time "
-                          "| simulated s per wall s | solver iterations per step (density, divergence) "
-                          "| mean compression at t = 1 s | every fluid particle in the tank | front at t = 1 s |",
-                          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-        for entry in data["splishsplash"].get("dfsph", []):
-            n = entry["n"]
-            for key in ("jaxsph", "jaxsph_wcsph"):
-                if key not in entry:
-                    continue
-                r = entry[key]
-                runs = ", ".join(f"{w:.1f}" for w in r["wall_time_s_runs"])
-                solver = r.get("solver")
-                counts = ("–" if not solver else f"{solver['density_iterations_mean']:.1f} (≤ "
-                          f"{solver['density_iterations_max']}), {solver['divergence_iterations_mean']:.1f}")
-                method = "DFSPH (`scheme=\"dfsph\"`)" if r["scheme"] == "dfsph" else "WCSPH (defaults)"
-                incompressible.append(
-                    f"| a/{n} | jaxsph {method} | {r['fluid']:,} + {r['particles'] - r['fluid']:,} | {r['steps']:,} "
-                    f"({r['t_end_s'] / r['steps']:.2g} s) | {r['wall_time_s']:.1f} s ({runs}; {r['compile_time_s']:.1f} s "
-                    f"compiling) | {r['simulated_s_per_wall_s']:.3g} ({r['simulated_s_per_wall_s_after_compile']:.3g} "
-                    f"after compiling) | {counts} | {100 * r['mean_compression']:.3f} % | "
-                    f"{'yes' if r['inside'] else 'no'} | {r['front']:.3f} a |")
-            r = entry["splishsplash"]
-            runs = ", ".join(f"{w:.1f}" for w in r["steps_wall_s_runs"])
-            incompressible.append(
-                f"| a/{n} | SPlisHSPlasH DFSPH | {r['fluid']:,} + {r['boundary']:,} | {r['steps']:,} "
-                f"({r['t_end_s'] / r['steps']:.2g} s) | {r['steps_wall_s']:.1f} s ({runs}; steps only) | "
-                f"{r['simulated_s_per_wall_s']:.3g} | – | {100 * r.get('mean_compression', float('nan')):.3f} % | "
-                f"{'yes' if r['inside'] else 'no'} | {r['front']:.3f} a |")
-        dfsph = ("" if len(incompressible) == 2 else
-                 "\n\nThe incompressible schemes, same run: jaxsph's DFSPH (`dam_break(scheme=\"dfsph\")`, three "
-                 "fresh processes each, median) and SPlisHSPlasH's DFSPH (its defaults: 0.01 % density error, "
-                 "0.1 % divergence error, CFL factor 0.5, dt ≤ 0.005 s; median of three runs of its steps), with "
-                 "jaxsph's WCSPH at a/100 (one run). The compression is the fluid's mean max(ρ/ρ0 − 1, 0):\n\n"
-                 + "\n".join(incompressible))
-        splash = ("\n\nAgainst SPlisHSPlasH (`--only splishsplash --splash-python PYTHON`, PYTHON an interpreter "
-                  "with `pysplishsplash`): the dam break at dx = a/33 to t = 1 s, through the far-wall impact, "
-                  "SPlisHSPlasH's WCSPH with jaxsph's Tait stiffness B = ρ0c0²/7 (the same sound speed; it "
-                  "clamps ρ at ρ0, so its fluid is never in tension; one layer of boundary particles, "
-                  "no viscosity), 2 OpenMP threads, the median of three runs of its steps:\n\n" + "\n".join(lines)
-                  + dfsph)
-    own = ""
-    if "dfsph" in data:
-        d = data["dfsph"]
-        r2, r3 = d["dam_break_2d"], d["dam_break_3d"]
-        runs = ", ".join(f"{w:.1f}" for w in r2["wall_time_s_runs"])
-        own = ("\n\nDFSPH's own cases (`--only dfsph`):\n\n| case | particles | steps | wall time | solver iterations "
-               "per step (density, divergence) | M particle-steps/s | peak memory |\n| --- | --- | --- | --- | --- | --- | --- |\n"
-               f"| dam break 2D, dx = a/{round(1 / r2['dx_over_a'])}, to T = {r2['T_end']:g} | {r2['particles']:,} | "
-               f"{r2['steps']:,} | {r2['wall_time_s']:.1f} s (median of {runs} s, fresh processes; "
-               f"{r2['compile_time_s']:.1f} s compiling) | {r2['solver']['density_iterations_mean']:.1f}, "
-               f"{r2['solver']['divergence_iterations_mean']:.1f} | {r2['particle_steps_per_s'] / 1e6:.2f} | {_memory(r2)} |\n"
-               f"| dam break 3D, dx = a/{round(1 / r3['dx_over_a'])}, to t = {r3['t_end_s']:g} s | {r3['particles']:,} | "
-               f"{r3['steps']:,} | {r3['wall_time_s']:.1f} s ({r3['compile_time_s']:.1f} s compiling) | "
-               f"{r3['solver']['density_iterations_mean']:.1f}, {r3['solver']['divergence_iterations_mean']:.1f} | "
-               f"{r3['particle_steps_per_s'] / 1e6:.3f} | {_memory(r3)} |")
-    if "dfsph_gradient_memory" in data:
-        d = data["dfsph_gradient_memory"]
-        imp, unr = d["implicit"], d["unrolled"]
-        own += (f"\n\nThe gradient of a {imp['steps']:,}-step DFSPH rollout (`--only memory`: dam break, "
-                f"{imp['particles']:,} particles, a block of {imp['save_every']} steps per checkpoint) needs "
-                f"{imp['temp_bytes']['checkpoint'] / 2**20:.1f} MiB of temporary memory with the while-loop solves "
-                f"differentiated implicitly ({imp['temp_bytes']['no_checkpoint'] / 2**20:.1f} MiB without "
-                f"checkpointing) and {unr['temp_bytes']['checkpoint'] / 2**20:.1f} MiB with "
-                f"{unr['solver_iterations']} iterations per solve unrolled "
-                f"({unr['temp_bytes']['no_checkpoint'] / 2**20:.1f} MiB).")
-    split = ""
-    if data.get("split"):
-        lines = ["| case | particles | devices | rows per device (owned + 2 halos) | M particle-steps/s | on one "
-                 "device | rate ratio | buffers per device | on one device |", "| --- | --- | --- | --- | --- | --- "
-                 "| --- | --- | --- |"]
-        for r in data["split"]:
-            one = r.get("one")
-            lines.append(
-                f"| {r['scene'].replace('_', ' ')} nx = {r['nx']} | {r['particles']:,} | {r['devices']} | "
-                f"{r['owned_rows']:,} + 2 × {r['halo_rows']:,} | {r['split']['particle_steps_per_s'] / 1e6:.3f} | "
-                + (f"{one['particle_steps_per_s'] / 1e6:.3f} | {r['rate_ratio']:.2f} | " if one else "– | – | ")
-                + f"{r['split']['total_bytes'] / 2**20:,.0f} MiB | "
-                + (f"{one['total_bytes'] / 2**20:,.0f} MiB |" if one else "– |"))
-        split = ("\n\nOne run on two devices (`--only split`: two fake CPU devices of this machine's two cores, "
-                 "warm chunks of 20 fixed steps in 2D and 2 in 3D, the best of three alternated with one device's in "
-                 "the same process; a split chunk starts with the migration and rebuild that every frame interval of "
-                 "a split run starts with; buffers: XLA's arguments, outputs and temporaries of the compiled loop per "
-                 "device; the 3D case has the seed physics and no one-device run beside it):\n\n"
-                 + "\n".join(lines))
-    machine = f"{info['cpus']} CPU cores ({info['machine']}, JAX {info['jax']}, backend {info['backend']})"
-    return (f"On {machine}; each table is one run of its part of `python experiments/benchmark.py` "
-            "(stored in `experiments/results/benchmark.json`). 2D Taylor–Green (`--only taylor_green`): warm "
-            "runs of the same scene (the median of three; each call after the first takes the list the call "
-            "before allocated at the same positions; the fixed cost of a call, from runs of half the steps, is "
-            "included in the rate and given apart; the steps alone are the long runs' steps beyond the "
-            "short runs' over the difference of their times, so that the fixed cost cancels as it does in "
-            "the numba step's own rate), and the hand-written numba step of the same physics (`limit_numba.py`) "
-            "run right before and right after each size (the geometric mean of the two, each in brackets):\n\n"
-            + "\n".join(rows)
-            + "\n\nSweeps (`--only sweep`): warm runs of the compiled loop, compilation apart:\n\n"
-            + "\n".join(sweeps)
-            + "\n\nThe dam breaks (`--only dam_break`: a cold `simulate` call per fresh process, every "
-            "first-call cost included), with the process's peak memory and, as this machine's speed in the "
-            "same run, the numba step at nx = 200 run right after each row; the default 2D run is followed by the "
-            "same scene in a hand-written numba step of the same scheme (`experiments/numba_dam_break.py`, "
-            "three runs):\n\n" + "\n".join(dams)
-            + "\n\n3D Taylor–Green (`--only taylor_green_3d`: warm steps, the medians of three runs of N and "
-            "of 2N steps, a fresh process per size), with the process's peak memory and the numba step run "
-            "right after each size:\n\n" + "\n".join(tgv3) + startup + splash + own + split)
-
-
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small sizes only")
     parser.add_argument("--only", nargs="*", choices=PARTS, help="run these parts; keep the others' stored results")
     parser.add_argument("--out", default=os.path.join(RESULTS, "benchmark.json"))
-    parser.add_argument("--table", action="store_true", help="print the README's table from the stored results")
+    parser.add_argument("--table", action="store_true",
+                        help="print the full speed tables (docs/benchmarks.md) from the stored results")
+    parser.add_argument("--summary", action="store_true",
+                        help="print the README's speed table from the stored results and draw speed.png beside them")
     parser.add_argument("--numba-python", metavar="PYTHON",
                         help="an interpreter with numba: run the hand-written numba step beside each float32 "
                              "Taylor–Green size (--numba-script) and record the ratio")
@@ -729,9 +523,12 @@ def main(argv=None):
                         help="an interpreter with pysplishsplash: `--only splishsplash` runs SPlisHSPlasH's WCSPH "
                              "and DFSPH on the dam break to t = 1 s beside jaxsph's WCSPH and DFSPH")
     args = parser.parse_args(argv)
-    if args.table:
+    if args.table or args.summary:
         with open(args.out) as f:
-            print(table(json.load(f)))
+            data = json.load(f)
+        print(table(data) if args.table else summary(data))
+        if args.summary:
+            speed_chart(data, os.path.join(os.path.dirname(args.out), "speed.png"))
         return
     if args.dam_break_3d:
         print(json.dumps(bench_dam_break_3d(args.dam_break_3d)))
