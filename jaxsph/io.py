@@ -26,6 +26,7 @@ import os
 
 import numpy as np
 
+from jaxsph import term_names
 from jaxsph.errors import ConfigError
 from jaxsph.files import _temporary_file, atomic_path, check_writable, remove_stale_temporaries  # noqa: F401
 from jaxsph.model import Model, Params, State
@@ -90,8 +91,19 @@ def model_to_json(model) -> str:
 
 
 def model_from_json(text):
-    """The `Model` back from `model_to_json`."""
-    return Model(**json.loads(text))
+    """The `Model` back from `model_to_json`.
+
+    A Model holds the names of its terms, not their code: a term a script registered
+    (`jaxsph.terms`) must be registered in this process too; a `ConfigError` names each one
+    that is not."""
+    fields = json.loads(text)
+    missing = term_names.unregistered(fields)
+    if missing:
+        words = ", ".join(f"Model.{field} = {name!r} (terms.{term_names.FAMILIES.get(field, 'SHIFTING')})"
+                          for field, name in missing)
+        raise ConfigError(f"model_from_json: the model names terms not registered in this process: {words}; "
+                          f"register them (e.g. js.terms.VISCOSITY.register(name, entry)) before reading it back")
+    return Model(**fields)
 
 
 def _write_params(group, params):

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from jaxsph import terms
+from jaxsph import term_names
 from jaxsph import zones as zones_lib
 from jaxsph.errors import ConfigError
 from jaxsph.kinds import FLUID, PAD, WALL, kind_block
@@ -45,12 +45,6 @@ INTEGRATORS = ("leapfrog", "symplectic_euler")
 TIME_STEPS = ("initial", "adaptive")
 DENSITY_VELOCITIES = ("moving", "fluid")
 KERNEL_CHOICES = ("cubic_spline", "wendland_c2", "quintic_spline")
-
-
-def _physical(viscosity: str) -> bool:
-    """True for "none" and for the forms that model a kinematic viscosity ν."""
-    entry = terms.VISCOSITY[viscosity]
-    return entry is None or entry.physical
 
 
 def _choice(name: str, value: Any, valid) -> str:
@@ -173,21 +167,22 @@ class Model:
         if self.dim not in (1, 2, 3) or isinstance(self.dim, bool):
             raise ConfigError(f"Model.dim: must be 1, 2 or 3, got {self.dim!r}")
         object.__setattr__(self, "kernel", _choice("kernel", self.kernel, KERNEL_CHOICES))
-        object.__setattr__(self, "density", _choice("density", self.density, terms.DENSITY))
+        object.__setattr__(self, "density", _choice("density", self.density, term_names.names("DENSITY")))
         object.__setattr__(self, "eos", _choice("eos", self.eos, EOS_CHOICES))
-        object.__setattr__(self, "viscosity", _choice("viscosity", self.viscosity, terms.VISCOSITY))
+        object.__setattr__(self, "viscosity", _choice("viscosity", self.viscosity, term_names.names("VISCOSITY")))
         object.__setattr__(self, "integrator", _choice("integrator", self.integrator, INTEGRATORS))
         object.__setattr__(self, "time_step", _choice("time_step", self.time_step, TIME_STEPS))
-        object.__setattr__(self, "walls", _choice("walls", self.walls, terms.WALLS))
+        object.__setattr__(self, "walls", _choice("walls", self.walls, term_names.names("WALLS")))
         object.__setattr__(self, "density_velocity", _choice("density_velocity", self.density_velocity,
                                                              DENSITY_VELOCITIES))
         object.__setattr__(
-            self, "surface_tension", _choice("surface_tension", self.surface_tension, terms.SURFACE_TENSION)
+            self, "surface_tension", _choice("surface_tension", self.surface_tension,
+                                              term_names.names("SURFACE_TENSION"))
         )
         object.__setattr__(self, "artificial_viscosity", _choice(
             "artificial_viscosity", self.artificial_viscosity,
-            [k for k in terms.VISCOSITY if k == "none" or not _physical(k)]))
-        if self.artificial_viscosity != "none" and not _physical(self.viscosity):
+            [k for k in term_names.names("VISCOSITY") if k == "none" or not term_names.physical(k)]))
+        if self.artificial_viscosity != "none" and not term_names.physical(self.viscosity):
             raise ConfigError(
                 f"Model.artificial_viscosity: {self.artificial_viscosity!r} is added to a physical viscosity, "
                 f"but viscosity={self.viscosity!r}; use viscosity='none' or a physical form such as 'morris'"
@@ -196,7 +191,7 @@ class Model:
         if shifting is True:
             shifting = "fickian"
         if not isinstance(shifting, bool):
-            forms = [k for k in terms.SHIFTING if k != "transport_velocity"]
+            forms = [k for k in term_names.names("SHIFTING") if k != "transport_velocity"]
             object.__setattr__(self, "particle_shifting", _choice("particle_shifting", shifting, forms))
         for flag in ("gravity", "transport_velocity", "density_diffusion", "wall_suction"):
             if not isinstance(getattr(self, flag), bool):
@@ -229,7 +224,7 @@ class Model:
 
     @property
     def shifting(self) -> str | None:
-        """The name of the drift correction that is on (a key of `terms.SHIFTING`), or None."""
+        """The name of the drift correction that is on (an option of `terms.SHIFTING`), or None."""
         if self.transport_velocity:
             return "transport_velocity"
         return self.particle_shifting or None

@@ -219,16 +219,19 @@ def make_rhs(model, space, blocks: RowBlocks | None = None, *, equation):
         force_rows = fluid_rows or every_row
         accelerated = moving_rows or force_rows
         # Particles move with the transport velocity when the model has one.
-        ctx = Context(model=model, params=params, kernel=kernel, all=all_pairs, block=all_pairs, x=x, v=v, m=m,
-                      kind=kind, rho=rho, v_move=v if v_transport is None else v_transport)
+        v_move = v if v_transport is None else v_transport
 
-        def on(data):
-            """The context of a span's data: its rows are the block; the tiles are also `all`."""
-            return ctx.replace(block=data, all=all_pairs if tile is None else data)
+        def context(data, rho, p=None, v_viscous=None, prepared=None):
+            """The whole `Context` of a span's pair data (its rows are the block; a tile is also
+            `all`) at one stage: the density terms read it before the pressure, the wall values
+            and the viscosity's per-particle values are known (None), the forces after."""
+            return Context(model=model, params=params, kernel=kernel, all=all_pairs if tile is None else data,
+                           block=data, x=x, v=v, m=m, kind=kind, rho=rho, p=p, v_viscous=v_viscous, v_move=v_move,
+                           prepared=prepared)
 
         if terms.density.summation is not None:
             with jax.named_scope(f"density_{model.density}"):
-                summed = over_rows(lambda d: terms.density.summation(on(d)), every_row)
+                summed = over_rows(lambda d: terms.density.summation(context(d, rho)), every_row)
             # A PAD particle (padding, or a retired one) keeps its density: with no mass of its
             # own it would sum to (nearly) nothing, and its k = p/ρ² would overflow.
             rho = jnp.where(kind == PAD, rho, summed)
@@ -236,16 +239,16 @@ def make_rhs(model, space, blocks: RowBlocks | None = None, *, equation):
         else:
             def rate(d):
                 if not model.density_diffusion:
-                    return terms.density.rate(on(d))
+                    return terms.density.rate(context(d, rho))
                 c0 = equation.sound_speed(params.rho0, params)
                 g = params.gravity if model.gravity else None
                 if terms.density.rate_pairs is None:
-                    return terms.density.rate(on(d)) + density_lib.density_diffusion_rate(
+                    return terms.density.rate(context(d, rho)) + density_lib.density_diffusion_rate(
                         d.pairs, d.f_ab, m, rho, kind, params, c0, g)
                 # One sum over the slots of both terms' pair contributions (see forces.sum_pairs);
                 # the rows of non-fluid particles are zeroed below.
                 diffusion = density_lib.density_diffusion_pairs(d.pairs, d.f_ab, m, rho, kind, params, c0, g)
-                return jnp.sum(terms.density.rate_pairs(on(d)) + diffusion, axis=1)
+                return jnp.sum(terms.density.rate_pairs(context(d, rho)) + diffusion, axis=1)
 
             with jax.named_scope(f"density_{model.density}"):
                 drho = place(over_rows(rate, force_rows), force_rows, jnp.zeros_like(rho))
@@ -262,10 +265,15 @@ def make_rhs(model, space, blocks: RowBlocks | None = None, *, equation):
                 ghost = over_rows(lambda d: wall_rows_values(model, d.pairs, d.w, kind_w, rho, p, v, params,
                                                              terms.walls.ghost_velocity, equation), span)
             rho, p, v_visc = place(ghost.rho, span, rho), place(ghost.p, span, p), place(ghost.v_viscous, span, v)
-        ctx = ctx.replace(rho=rho, p=p, v_viscous=v_visc)
+        prepared = None
         if terms.viscosity is not None and terms.viscosity.prepare is not None:
             with jax.named_scope(f"viscosity_{model.viscosity}"):
-                ctx = ctx.replace(prepared=over_rows(lambda d: terms.viscosity.prepare(on(d)), every_row))
+                prepared = over_rows(lambda d: terms.viscosity.prepare(context(d, rho, p, v_visc)), every_row)
+
+        def on(data):
+            """The forces' whole `Context` of a span's data."""
+            return context(data, rho, p, v_visc, prepared)
+
         tension = terms.surface_tension
         shifting = terms.shifting
 
@@ -301,7 +309,7 @@ def make_rhs(model, space, blocks: RowBlocks | None = None, *, equation):
             acc = acc + forces.gravity_acceleration(n, params, x.dtype)
         if tension is not None and tension.acceleration is not None:
             with jax.named_scope(f"surface_tension_{model.surface_tension}"):
-                acc = acc + tension.acceleration(ctx)
+                acc = acc + tension.acceleration(on(all_pairs))
 
         shift = None
         if shifting is not None:

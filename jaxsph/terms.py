@@ -35,7 +35,7 @@ from typing import Any, Protocol, runtime_checkable
 import jax
 import jax.numpy as jnp
 
-from jaxsph import surface_tension, walls
+from jaxsph import surface_tension, term_names, walls
 from jaxsph import term_forms as forms
 from jaxsph.errors import ConfigError
 from jaxsph.pairs import PairVec, Pairs, row_block
@@ -84,7 +84,11 @@ class PairData:
 
 @dataclasses.dataclass(frozen=True)
 class Context:
-    """What a term reads in one evaluation of the right-hand side.
+    """What a term reads in one evaluation of the right-hand side, built whole for each stage
+    of it (`rhs.make_rhs`): the density terms read it before the pressure, the wall values and
+    the viscosity's per-particle values exist (``p``, ``v_viscous`` and ``prepared`` are None
+    there); a viscosity's ``prepare`` reads it with them but for ``prepared``; the forces,
+    surface tension and shifting read it complete.
 
     Attributes:
       model, params, kernel: the `Model`, the `Params` and the `Kernel`.
@@ -93,7 +97,7 @@ class Context:
       rho, p: densities and pressures ``[n]`` (after the walls' values, for the forces).
       v_viscous: the velocities the viscous terms see (wall particles: the ghost velocity).
       v_move: the velocity particles move with (the transport velocity where there is one).
-      prepared: the viscosity's per-particle values (`Viscosity.prepare`), or None.
+      prepared: the viscosity's per-particle values (`Viscosity.prepare`; None without one).
     """
 
     model: Any
@@ -106,23 +110,52 @@ class Context:
     m: jax.Array
     kind: jax.Array
     rho: jax.Array
-    p: jax.Array | None = None
-    v_viscous: jax.Array | None = None
-    v_move: jax.Array | None = None
-    prepared: Any = None
-
-    def replace(self, **changes) -> Context:
-        return dataclasses.replace(self, **changes)
+    p: jax.Array | None
+    v_viscous: jax.Array | None
+    v_move: jax.Array
+    prepared: Any
 
 
 class Registry(dict):
     """Option name → entry of one term family (a ``dict`` that refuses silent overwrites and,
-    where it has an ``entry_type``, entries of another family's type)."""
+    where it has an ``entry_type``, entries of another family's type). It keeps the
+    names-only index that `Model` validates against (`jaxsph.term_names`) in step with its
+    entries."""
 
     def __init__(self, family: str, entries: dict, entry_type: type | None = None):
+        indexed = term_names.names(family)
+        if tuple(entries) != indexed:
+            raise AssertionError(f"terms.{family}: the entries {list(entries)} are not the index's {list(indexed)}")
         super().__init__(entries)
         self.family = family
         self.entry_type = entry_type
+
+    def __setitem__(self, name, entry):
+        super().__setitem__(name, entry)
+        term_names.add(self.family, name, is_physical=entry is None or bool(getattr(entry, "physical", False)))
+
+    def __delitem__(self, name):
+        super().__delitem__(name)
+        term_names.remove(self.family, name)
+
+    def pop(self, name, *default):
+        term_names.remove(self.family, name)
+        return super().pop(name, *default)
+
+    def update(self, *args, **entries):
+        for name, entry in dict(*args, **entries).items():
+            self[name] = entry
+
+    def setdefault(self, name, entry=None):
+        if name not in self:
+            self[name] = entry
+        return self[name]
+
+    def popitem(self):
+        raise TypeError(f"terms.{self.family}: take an option out with del or pop(name)")
+
+    def clear(self):
+        raise TypeError(f"terms.{self.family}: a registry cannot be cleared")
 
     def register(self, name: str, entry, *, replace: bool = False):
         """Add ``entry`` under ``name``; ``replace=True`` to change an existing one."""

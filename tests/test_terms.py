@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 import jaxsph as js
+from jaxsph import model as model_module
+from jaxsph import term_names
 
 
 def _morris_again(ctx):
@@ -144,3 +146,43 @@ def test_each_term_is_traced_under_a_named_scope_of_its_family_and_option():
         assert scope in text, scope
     for absent in ("viscosity_none", "surface_tension_", "shifting_"):
         assert absent not in text, absent
+
+
+def test_the_names_index_follows_the_registries_and_the_model_reads_only_it(monkeypatch):
+    """A `Model` validates against `jaxsph.term_names`; registering (or deleting) an entry
+    adds (or removes) its name, with the physical-viscosity trait the Model's rule reads."""
+    for registry in (js.terms.DENSITY, js.terms.VISCOSITY, js.terms.SURFACE_TENSION, js.terms.WALLS,
+                     js.terms.SHIFTING):
+        assert term_names.names(registry.family) == tuple(registry)
+    monkeypatch.setitem(js.terms.VISCOSITY, "mine_nu", js.terms.Viscosity(_morris_again, physical=True))
+    monkeypatch.setitem(js.terms.VISCOSITY, "mine_art", js.terms.Viscosity(_morris_again))
+    assert js.Model(viscosity="mine_nu", artificial_viscosity="mine_art").artificial_viscosity == "mine_art"
+    with pytest.raises(js.ConfigError, match=r"Model.artificial_viscosity: unknown option 'mine_nu'"):
+        js.Model(viscosity="morris", artificial_viscosity="mine_nu")
+    with pytest.raises(js.ConfigError, match=r"is added to a physical viscosity, but viscosity='mine_art'"):
+        js.Model(viscosity="mine_art", artificial_viscosity="monaghan")
+    del js.terms.VISCOSITY["mine_art"]
+    assert "mine_art" not in term_names.names("VISCOSITY")
+    with pytest.raises(js.ConfigError, match=r"Model.viscosity: unknown option 'mine_art'"):
+        js.Model(viscosity="mine_art")
+    with pytest.raises(TypeError, match="cannot be cleared"):
+        js.terms.VISCOSITY.clear()
+    # The model module validates names without importing a physics module.
+    import ast
+    import pathlib
+    tree = ast.parse(pathlib.Path(model_module.__file__).read_text())
+    imported = {alias.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module == "jaxsph"
+                for alias in node.names}
+    imported |= {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+    assert "terms" not in imported and "jaxsph.terms" not in imported and "term_names" in imported
+
+
+def test_a_model_with_a_user_term_reads_back_where_the_term_is_registered(monkeypatch):
+    monkeypatch.setitem(js.terms.VISCOSITY, "mine", js.terms.Viscosity(_morris_again, physical=True))
+    model = js.Model(viscosity="mine", walls="no_slip", particle_shifting="delta_plus", density="continuity")
+    text = js.io.model_to_json(model)
+    assert js.io.model_from_json(text) == model
+    monkeypatch.delitem(js.terms.VISCOSITY, "mine")
+    with pytest.raises(js.ConfigError, match=r"model_from_json: the model names terms not registered in this "
+                                             r"process: Model.viscosity = 'mine' \(terms.VISCOSITY\); register"):
+        js.io.model_from_json(text)
