@@ -39,9 +39,14 @@ T_WALL = np.linspace(3.0, 5.0, 41)
 def histories(n, t_end=5.0, frames=101, scheme="wcsph"):
     """Front Z(T_FRONT) and smoothed far-wall pressure p/(ρ0 g a)(T_WALL) at dx = a/n."""
     scene = js.scenes.dam_break(dx=1.0 / n, scheme=scheme)
-    ts = scene.meta["time_scale"]
-    res = js.simulate(scene, t_end=t_end * ts, n_frames=frames, progress=False)
-    T = np.asarray(res.frames.t) / ts
+    res = js.simulate(scene, t_end=t_end * scene.meta["time_scale"], n_frames=frames, progress=False)
+    return (*front_and_wall(scene, res), res)
+
+
+def front_and_wall(scene, res):
+    """A dam-break run's front Z(T_FRONT) and smoothed far-wall pressure p/(ρ0 g a)(T_WALL)
+    (its frames every 0.05 T to T = 5)."""
+    T = np.asarray(res.frames.t) / scene.meta["time_scale"]
     a = scene.meta["a"]
     front = np.interp(T_FRONT, T, np.asarray(js.probes.front_position(res.frames.x, res.kind)) / a)
     kernel = get_kernel(scene.model.kernel, scene.model.dim)
@@ -53,7 +58,7 @@ def histories(n, t_end=5.0, frames=101, scheme="wcsph"):
     dT = T[1] - T[0]
     width = max(1, int(round(0.2 / dT)))
     smooth = np.convolve(p, np.ones(width) / width, mode="same")
-    return front, np.interp(T_WALL, T, smooth), res
+    return front, np.interp(T_WALL, T, smooth)
 
 
 MIN_ORDER = 0.5  # below it the changes do not shrink enough to extrapolate

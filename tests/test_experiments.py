@@ -25,8 +25,15 @@ def _run_quick(name, out):
 
 # What the quick modes promise: the resolutions of each scene (its first, reference variant
 # only), and which of them must converge; the stability maps' (scene, density, EOS).
-QUICK_RESOLUTIONS = {"taylor_green": [12, 24], "poiseuille": [6, 10], "dam_break": [8]}
-CONVERGENT = ("taylor_green", "poiseuille")
+QUICK_RESOLUTIONS = {"taylor_green": [12, 24], "poiseuille": [6, 10], "dam_break": [8], "dam_break_wall": [8],
+                     "couette": [6, 10], "hydrostatic_tank": [10], "droplet": [10], "droplet_period": [10]}
+CONVERGENT = ("taylor_green", "poiseuille", "couette")
+# The others' one coarse run, each error within a bound of its own: the dam-break front within
+# 0.3 a of its converged limit, the far-wall pressure within 1.5 ρ0 g a (RMS) of its own, the
+# tank's pressure within 5 % of ρ g (H − y), the drop's Laplace pressure within 20 % and its
+# period within 5 % of Rayleigh's.
+QUICK_BOUND = {"dam_break": 0.3, "dam_break_wall": 1.5, "hydrostatic_tank": 0.05, "droplet": 0.2,
+               "droplet_period": 0.05}
 QUICK_MAPS = {("taylor_green", "summation", "linear"), ("taylor_green", "continuity", "linear"),
               ("dam_break", "continuity", "ideal_gas"), ("dam_break", "continuity", "tait")}
 OUTCOMES = {"stable", "density error > 1%", "blew up", "escape"}
@@ -45,10 +52,10 @@ def test_speed_vs_accuracy_quick(tmp_path):
         errors = [float(r["error"]) for r in rows]
         print(name, errors)
         if name in CONVERGENT:
-            # Taylor–Green (nx = 12 → 24) and Poiseuille (ny = 6 → 10) converge.
+            # Taylor–Green (nx = 12 → 24), Poiseuille and Couette (ny = 6 → 10) converge.
             assert errors[1] < 0.7 * errors[0]
         else:
-            assert np.isfinite(errors[0]) and errors[0] < 0.3
+            assert np.isfinite(errors[0]) and errors[0] < QUICK_BOUND[name]
 
 
 @pytest.mark.slow
