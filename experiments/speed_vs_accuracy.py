@@ -149,15 +149,6 @@ VARIANTS = {
         "float64": dict(dtype=np.float64),
         "DFSPH (incompressible: cubic spline h=2dx, summation, alpha 0.075, f32)": dict(scheme="dfsph"),
     },
-    "couette": {
-        "reference (cubic spline h=2dx, summation, Morris, leapfrog, adaptive dt, f32)": {},
-        "Wendland C2 h=3dx": dict(kernel="wendland_c2", h_over_dx=3.0),
-        "continuity density": dict(density="continuity"),
-        "Laplacian viscosity": dict(viscosity="laplacian"),
-        "one dt from the initial state": dict(time_step="initial"),
-        "symplectic Euler": dict(integrator="symplectic_euler"),
-        "float64": dict(dtype=np.float64),
-    },
     "hydrostatic_tank": {
         "reference (cubic spline h=2dx, continuity + delta-SPH, alpha, walls that push, adaptive dt, f32)": {},
         "Wendland C2 h=3dx": dict(kernel="wendland_c2", h_over_dx=3.0),
@@ -179,6 +170,7 @@ VARIANTS = {
         "float64": dict(dtype=np.float64),
     },
 }
+VARIANTS["couette"] = {label: v for label, v in VARIANTS["poiseuille"].items() if "quintic" not in label}
 VARIANTS["dam_break_wall"] = dict(VARIANTS["dam_break"])
 VARIANTS["droplet_period"] = dict(VARIANTS["droplet"])
 BUILD = {"taylor_green": _tgv, "poiseuille": _poiseuille, "dam_break": _dam, "dam_break_wall": _dam,
