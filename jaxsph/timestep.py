@@ -25,9 +25,17 @@ from jaxsph import eos as eos_lib
 from jaxsph.kinds import FLUID
 from jaxsph.terms import model_terms
 
-__all__ = ["DT_TOLERANCE", "stable_dt"]
+__all__ = ["DT_TOLERANCE", "fixed_or_stable", "stable_dt"]
 
 DT_TOLERANCE = 1.5
+
+
+def fixed_or_stable(params, limit):
+    """The step of a traced fixed-step loop (`rollout`): ``Params.dt`` where it is positive,
+    else the stability limit ``limit`` (outside the gradient: the step size is not
+    differentiated). The host's plan of a run's steps makes the same choice
+    (`jaxsph.run.driver.plan_steps`), and so does the adaptive chunk loop before each step."""
+    return jnp.where(params.dt > 0, params.dt, jax.lax.stop_gradient(limit))
 
 
 def _maxima(a, b):

@@ -18,6 +18,7 @@ from jaxsph.run.program import make_simulation
 from jaxsph.run.slab_rollout import SplitRollout
 from jaxsph.run.validate import check_split, validate_count, validate_params
 from jaxsph.run.validate import validate as validate_scene  # `rollout`'s keyword `validate` is a bool
+from jaxsph.timestep import fixed_or_stable
 
 __all__ = ["rollout"]
 
@@ -126,7 +127,7 @@ def rollout(
     if split is not None:
         return split.run(carry, params, n_steps, save_every, checkpoint)
     step = sim.step
-    dt = jnp.where(params.dt > 0, params.dt, jax.lax.stop_gradient(limit))
+    dt = fixed_or_stable(params, limit)
 
     def block(cr, _):
         cr, _ = jax.lax.scan(lambda c, _: (step(c, params, dt), None), cr, None, length=save_every)

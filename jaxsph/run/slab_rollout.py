@@ -33,6 +33,7 @@ from jaxsph.run.slab_part import AXIS, join_own, split_own
 from jaxsph.run.slab_program import carry_specs, split_step
 from jaxsph.run.slabs import SplitRun, laid_out, row_index, slab_list
 from jaxsph.schemes import resolve
+from jaxsph.timestep import fixed_or_stable
 
 __all__ = ["SplitRollout"]
 
@@ -82,7 +83,7 @@ class SplitRollout:
         rows = PartitionSpec(None, AXIS)
 
         def loop(carry, params):
-            dt = jnp.where(params.dt > 0, params.dt, jax.lax.stop_gradient(carry.dt_stable))
+            dt = fixed_or_stable(params, carry.dt_stable)
 
             def block(cr, _):
                 cr, _ = jax.lax.scan(lambda c, _: (step(c, params, dt), None), cr, None, length=save_every)
