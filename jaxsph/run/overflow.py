@@ -65,8 +65,8 @@ def regrow(sim, starts: list[Carry]) -> list[Carry]:
 
 def rebuilt(sim, carries: list[Carry], slots: int, cells: int) -> list[Carry]:
     """A sweep's group ``carries`` with lists of one capacity, at least ``slots`` (neighbour
-    slots per row) and ``cells``, built at their positions (one host allocation, then one jitted, vmapped
-    rebuild per group), grown by half again while any of them overflows."""
+    slots per row) and ``cells``, built at their positions (one host allocation, then one
+    jitted, vmapped rebuild per group), grown by half again while any of them overflows."""
     x0 = carries[0].state.x[0]
     half_box = 0.5 * np.asarray(sim.space.box, dtype=x0.dtype)
     while True:
@@ -136,10 +136,11 @@ def resume(sim, stopped: list[Carry]) -> list[Carry]:
 
 def sized_capacities(slots: int, cells: int, overflowed) -> tuple[int, int]:
     """Slot and cell capacities for lists regrown after an overflow of lists of ``slots``
-    (neighbour slots per row) and ``cells``: at least those of the lists allocated at each overflowed state (the
-    allocation's margins at the density there), and where that is no more than before, a
-    quarter more room for the slots or the cells that ran out (``overflowed``: pairs of
-    such a list and the overflowed list's jax-md partition error code)."""
+    (neighbour slots per row) and ``cells``: at least those of the lists allocated at each
+    overflowed state (the allocation's margins at the density there), and where that is no
+    more than before, a quarter more room for the slots or the cells that ran out
+    (``overflowed``: pairs of such a list and the overflowed list's jax-md partition error
+    code)."""
     new_slots, new_cells, code = slots, cells, 0
     for need, member_code in overflowed:
         new_slots, new_cells = max(new_slots, need.idx.shape[1]), max(new_cells, int(need.cell_list_capacity))
