@@ -69,6 +69,18 @@ def test_a_checkpoint_resumes_the_batches_it_lacks(scene, reference, tmp_path):
     assert loaded.compile_count == 0
 
 
+def test_a_resumed_checkpoint_removes_what_a_killed_sweep_left_of_a_batch(scene, reference, tmp_path):
+    """A sweep killed while it wrote a batch leaves that batch's temporary file; the sweep
+    that goes on writes the batch and removes it."""
+    folder = tmp_path / "ckpt"
+    js.sweep(scene, batch_size=2, checkpoint=str(folder), **SWEEP)
+    os.remove(folder / "batch_000002.h5")
+    stale = folder / ".tmp-batch_000002.h5-killed.h5"
+    stale.write_bytes(b"part of a batch")
+    _same(js.sweep(scene, batch_size=2, checkpoint=str(folder), **SWEEP), reference)
+    assert sorted(os.listdir(folder)) == ["batch_000000.h5", "batch_000002.h5"]
+
+
 KILLED = dict(t_end=0.2, n_frames=3, nu=[0.01, 0.018, 0.026, 0.034, 0.042, 0.05], batch_size=1)
 _KILLED_SCRIPT = f'''
 import sys

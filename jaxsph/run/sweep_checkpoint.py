@@ -18,7 +18,7 @@ import jax
 import numpy as np
 
 from jaxsph.errors import ConfigError
-from jaxsph.io import _h5py, atomic_path, model_to_json
+from jaxsph.io import _h5py, atomic_path, model_to_json, remove_stale_temporaries
 
 __all__ = ["PART_FIELDS", "batch_path", "fingerprint", "load_batch", "save_batch"]
 
@@ -45,9 +45,13 @@ def batch_path(folder, first: int) -> str:
 
 
 def save_batch(folder, digest: str, first: int, part: dict, regrowths: int) -> None:
-    """Write the batch of members from ``first`` (``part``: host arrays, `PART_FIELDS`)."""
+    """Write the batch of members from ``first`` (``part``: host arrays, `PART_FIELDS`), after
+    removing the temporary files of this batch that a killed sweep left (one process writes a
+    sweep's checkpoint)."""
     h5py = _h5py()
-    with atomic_path(batch_path(folder, first)) as tmp:
+    path = batch_path(folder, first)
+    remove_stale_temporaries(path)
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             f.attrs.update(fingerprint=digest, first=int(first), regrowths=int(regrowths))
             for name, value in part.items():  # PART_FIELDS, and a scene with zones' m and zone_mass
