@@ -116,6 +116,11 @@ class Context:
     prepared: Any
 
 
+def _is_physical(entry) -> bool:
+    """Whether a viscosity entry models a kinematic viscosity ν ("none", an absent entry, counts)."""
+    return entry is None or bool(getattr(entry, "physical", False))
+
+
 class Registry(dict):
     """Option name → entry of one term family (a ``dict`` that refuses silent overwrites and,
     where it has an ``entry_type``, entries of another family's type). It keeps the
@@ -126,13 +131,17 @@ class Registry(dict):
         indexed = term_names.names(family)
         if tuple(entries) != indexed:
             raise AssertionError(f"terms.{family}: the entries {list(entries)} are not the index's {list(indexed)}")
+        if family == "VISCOSITY":
+            differ = [k for k, e in entries.items() if term_names.physical(k) != _is_physical(e)]
+            if differ:
+                raise AssertionError(f"terms.VISCOSITY: the index's physical flags of {differ} are not the entries'")
         super().__init__(entries)
         self.family = family
         self.entry_type = entry_type
 
     def __setitem__(self, name, entry):
         super().__setitem__(name, entry)
-        term_names.add(self.family, name, is_physical=entry is None or bool(getattr(entry, "physical", False)))
+        term_names.add(self.family, name, is_physical=_is_physical(entry))
 
     def __delitem__(self, name):
         super().__delitem__(name)
